@@ -1,0 +1,214 @@
+"""Cascaded sliding-mode controller of Dang et al. (2021), Section 3 and eqs. 60-62, 70-72.
+
+Structure (one call of :meth:`CascadedSMC.compute` per sample):
+
+1. Rewinder speed loop (eqs. 28, 36-37, 40): W_rd = v_ref / r_r,
+   S_r = omega_r - W_rd, M_r = (1/g_r)(-f_r - d_r_hat + dW_rd/dt - k_r1 sw(S_r) - k_r2 S_r).
+2. Tension loop (eqs. 26, 31-32, 38 / 60 / 70): S_T = T - T_d,
+   W_ud = (1/g_T)(-f_T - d_T_hat + dT_d/dt - k_T1 sw(S_T) - k_T2 S_T), a virtual
+   unwinder speed.
+3. Unwinder speed loop (eqs. 27, 34-35, 39 / 61 / 71): S_u = omega_u - W_ud,
+   M_u = (1/g_u)(-f_u - d_u_hat + dW_ud/dt - k_u1 sw(S_u) - k_u2 S_u).
+
+``sw`` is ``sgn`` (eq. 33) or the saturation sat(S / phi) with boundary layer phi
+(the Section 5 baseline).  The disturbance estimates d_hat come from an observer
+(zero without one, which is eqs. 38-40).
+
+How dW_ud/dt is obtained
+------------------------
+M_u needs the time derivative of the virtual control W_ud.  Differencing W_ud would
+turn the sgn term into impulses and amplify measurement noise by the sample rate, so
+dW_ud/dt is computed **analytically** from the model, without differentiating any
+measurement:
+
+* every state derivative inside it is replaced by its model prediction,
+  dT/dt ~ f_T + g_T omega_u + d_T_hat and d omega_r/dt ~ f_r + g_r M_r + d_r_hat
+  (M_r of step 1, clipped to the drive limit, is known at this point);
+* the radius derivatives come from eqs. 5 and 12;
+* the discontinuous sgn term is left out (its derivative is a train of impulses); with
+  saturation, its derivative -k_T1/phi_T dS_T/dt inside the boundary layer is kept;
+* the derivative of the disturbance estimate and the second derivative of the set
+  point are neglected (the observers' inputs vary slowly, Assumption 1; the set
+  points are piecewise linear).
+
+dW_rd/dt is exact: v_ref is piecewise linear and dr_r/dt follows eq. 12.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping, NamedTuple, Optional
+
+from .model import R2RModel, R2RParameters
+from .observers import DisturbanceEstimate, ZERO_ESTIMATE
+from .plant import Measurement
+from .signals import PiecewiseLinear
+
+SIGN = "sign"
+SATURATION = "saturation"
+
+
+@dataclass
+class SMCGains:
+    """Gains of the cascaded SMC (Section 5 defaults: k_*1 = 5, k_*2 = 100).
+
+    Attributes
+    ----------
+    k_T1, k_T2 : float
+        Tension loop switching gain (N/s) and proportional gain (1/s), eq. 32.
+    k_u1, k_u2, k_r1, k_r2 : float
+        Speed loops switching gains (rad/s^2) and proportional gains (1/s), eqs. 35, 37.
+    switching : str
+        ``"sign"`` (eq. 33) or ``"saturation"`` (boundary layer).
+    phi_T, phi_u, phi_r : float
+        Boundary layer widths (N, rad/s, rad/s) used with ``"saturation"``.
+    """
+
+    k_T1: float = 5.0
+    k_T2: float = 100.0
+    k_u1: float = 5.0
+    k_u2: float = 100.0
+    k_r1: float = 5.0
+    k_r2: float = 100.0
+    switching: str = SIGN
+    phi_T: float = 0.05
+    phi_u: float = 0.05
+    phi_r: float = 0.05
+
+    @classmethod
+    def from_flat(cls, params: Mapping[str, Any]) -> "SMCGains":
+        g = "controller."
+        return cls(k_T1=params[g + "k_T1"], k_T2=params[g + "k_T2"],
+                   k_u1=params[g + "k_u1"], k_u2=params[g + "k_u2"],
+                   k_r1=params[g + "k_r1"], k_r2=params[g + "k_r2"],
+                   switching=params[g + "switching"],
+                   phi_T=params[g + "boundary_layer.tension"],
+                   phi_u=params[g + "boundary_layer.unwinder"],
+                   phi_r=params[g + "boundary_layer.rewinder"])
+
+
+class ControlOutput(NamedTuple):
+    """Torque commands (clipped to the drive limits) and the controller's internals."""
+
+    t: float
+    torque_u: float
+    torque_r: float
+    S_T: float
+    S_u: float
+    S_r: float
+    W_ud: float
+    dW_ud: float
+    W_rd: float
+    dW_rd: float
+    tension_ref: float
+    line_speed_ref: float
+    torque_u_unclipped: float
+    torque_r_unclipped: float
+
+
+INTERNAL_LABELS = ("S_T", "S_u", "S_r", "W_ud", "dW_ud", "W_rd", "dW_rd", "tension_ref",
+                   "line_speed_ref", "torque_u_unclipped", "torque_r_unclipped")
+
+
+def sign(s: float) -> float:
+    """sgn of eq. 33 (0 at 0)."""
+    return 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
+
+
+def saturation(s: float, phi: float) -> float:
+    """sat(s / phi): linear inside the boundary layer |s| <= phi, +-1 outside."""
+    x = s / phi
+    return 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
+
+
+class CascadedSMC:
+    """Cascaded sliding-mode tension and speed controller.
+
+    Parameters
+    ----------
+    nominal : R2RParameters
+        Nominal model parameters (the c_i of eqs. 21-23).
+    gains : SMCGains
+        Controller gains and switching function.
+    tension_ref : PiecewiseLinear
+        Tension set point T_d(t), N.
+    line_speed_ref : PiecewiseLinear
+        Rewinder surface speed set point v_ref(t), m/s; W_rd = v_ref / r_r.
+    """
+
+    def __init__(self, nominal: R2RParameters, gains: SMCGains,
+                 tension_ref: PiecewiseLinear, line_speed_ref: PiecewiseLinear):
+        self.model = R2RModel(nominal)
+        self.gains = gains
+        self.tension_ref = tension_ref
+        self.line_speed_ref = line_speed_ref
+        self._lim_u = nominal.unwinder.torque_limit
+        self._lim_r = nominal.rewinder.torque_limit
+
+    @classmethod
+    def from_flat(cls, params: Mapping[str, Any]) -> "CascadedSMC":
+        return cls(R2RParameters.from_flat(params), SMCGains.from_flat(params),
+                   PiecewiseLinear(params["setpoint.tension.times"],
+                                   params["setpoint.tension.values"]),
+                   PiecewiseLinear(params["setpoint.line_speed.times"],
+                                   params["setpoint.line_speed.values"]))
+
+    def _switch(self, s: float, phi: float) -> float:
+        return sign(s) if self.gains.switching == SIGN else saturation(s, phi)
+
+    def compute(self, m: Measurement,
+                estimate: Optional[DisturbanceEstimate] = None) -> ControlOutput:
+        """Torque commands for measurement ``m`` and disturbance estimate ``estimate``."""
+        est = estimate or ZERO_ESTIMATE
+        g = self.gains
+        model = self.model
+        T, w_u, w_r = m.tension, m.omega_u, m.omega_r
+        r_u, r_r = model.radii(m.theta_u, m.theta_r)
+        dr_u, dr_r = model.radius_rates(w_u, w_r)
+        c = model.coefficients(r_u, r_r)
+        T_ref, dT_ref = self.tension_ref.value_and_slope(m.t)
+        v_ref, dv_ref = self.line_speed_ref.value_and_slope(m.t)
+
+        # 1. rewinder speed loop (eqs. 28, 36-37, 62/72)
+        W_rd = v_ref / r_r
+        dW_rd = dv_ref / r_r - v_ref * dr_r / (r_r * r_r)
+        S_r = w_r - W_rd
+        f_r, g_r = model.rewinder_terms(c, T, w_r)
+        M_r_raw = (-f_r - est.d_r + dW_rd - g.k_r1 * self._switch(S_r, g.phi_r)
+                   - g.k_r2 * S_r) / g_r
+        M_r = min(max(M_r_raw, -self._lim_r), self._lim_r)
+
+        # 2. tension loop -> virtual unwinder speed (eqs. 26, 31-32, 60/70)
+        S_T = T - T_ref
+        f_T, g_T = model.tension_terms(c, T, w_u, w_r)
+        if g.switching == SIGN:
+            sw_T, dsw_T = sign(S_T), 0.0
+        else:
+            sw_T = saturation(S_T, g.phi_T)
+            dsw_T = 1.0 / g.phi_T if abs(S_T) < g.phi_T else 0.0
+        N = -f_T - est.d_T + dT_ref - g.k_T1 * sw_T - g.k_T2 * S_T
+        W_ud = N / g_T
+
+        # analytic dW_ud/dt (see module docstring)
+        dT_hat = f_T + g_T * w_u + est.d_T
+        dw_r_hat = f_r + g_r * M_r + est.d_r
+        dS_T = dT_hat - dT_ref
+        dc2 = c.c2 * dr_r / r_r
+        dc3 = c.c3 * dr_r / r_r
+        dg_T = c.c1 * dr_u / r_u
+        df_T = dc2 * w_r * T + c.c2 * (dw_r_hat * T + w_r * dT_hat) + dc3 * w_r + c.c3 * dw_r_hat
+        dN = -df_T - g.k_T2 * dS_T - g.k_T1 * dsw_T * dS_T
+        dW_ud = (dN - W_ud * dg_T) / g_T
+
+        # 3. unwinder speed loop (eqs. 27, 34-35, 61/71)
+        S_u = w_u - W_ud
+        f_u, g_u = model.unwinder_terms(c, T, w_u)
+        M_u_raw = (-f_u - est.d_u + dW_ud - g.k_u1 * self._switch(S_u, g.phi_u)
+                   - g.k_u2 * S_u) / g_u
+        M_u = min(max(M_u_raw, -self._lim_u), self._lim_u)
+
+        if not (math.isfinite(M_u) and math.isfinite(M_r)):
+            raise FloatingPointError(f"controller produced a non-finite torque at t = {m.t}")
+        return ControlOutput(m.t, M_u, M_r, S_T, S_u, S_r, W_ud, dW_ud, W_rd, dW_rd,
+                             T_ref, v_ref, M_u_raw, M_r_raw)

@@ -1,0 +1,271 @@
+"""Disturbance observers of Dang et al. (2021), Section 4.
+
+Every observer has the same interface::
+
+    estimate = observer.update(measurement, surfaces)
+
+called once per sample, *before* the controller computes the torques of that sample.
+``measurement`` is the plant sample k (it carries the torques applied over the interval
+k-1 -> k), ``surfaces`` the sliding surfaces (S_T, S_u, S_r) the controller computed at
+sample k-1 (``None`` at the first sample).  The result is the estimate
+(d_T_hat, d_u_hat, d_r_hat) used by the control law at sample k (eqs. 60-62, 70-72).
+
+High-gain observer with auxiliary variables (eqs. 53-56), discretised
+-----------------------------------------------------------------------
+In continuous time chi = d_bar - x/eps and
+chi' = -(1/eps)(chi + x/eps) - (1/eps)(f + g u)  (eqs. 54-56), d_bar = chi + x/eps.
+The linear part is stiff (eps = 1 ms at a 1 ms sample period, where explicit Euler sits
+at its stability limit and is badly biased).  We discretise it *exactly* for a
+zero-order-hold input, with
+
+    alpha = exp(-h/eps),  beta = (1 - alpha)/h   (beta -> 1/eps as h/eps -> 0)
+    chi[k] = alpha chi[k-1] - (1 - alpha) (beta x[k-1] + m[k-1 -> k])
+    d_bar[k] = chi[k] + beta x[k]
+
+where m is the model rate f + g u averaged over the sample interval by the trapezoidal
+rule (the torque is held, so only f is averaged).  This form
+
+* uses no derivative of the measurements (Remark 1), like eqs. 54-56;
+* is stable for every h/eps (|alpha| < 1);
+* is unbiased for a constant disturbance at any h/eps (d_bar[k] is exactly a
+  first-order low-pass, pole alpha, of the sample-interval average of dx/dt - f - g u).
+
+Fuzzy disturbance observer (eqs. 73-79)
+---------------------------------------
+For each channel, n rules "if S is s_i then d = D_i" with Gaussian sets s_i evenly
+spread over [-range, +range] (width = their spacing), normalised firing strengths
+Lambda(S) (eq. 74-76: d_hat = D . Lambda(S)) and the adaptation law of eqs. 77-79,
+D' = sigma S Lambda(S), integrated by explicit Euler.  Against drift (noise, saturated
+drives) every D_i is kept in [-bound, +bound] by projection, an optional leakage
+(sigma-modification) -leakage D can be added, and adaptation of a channel is frozen
+while its drive is saturated (anti-windup; the controller reports it through the
+clipped torque).  The surfaces are those of sample k-1, which is what a separate
+observer node can know at sample k (the controller publishes them with its command),
+so the in-process simulation uses them too.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping, NamedTuple, Optional, Sequence, Tuple
+
+import numpy as np
+
+from .model import R2RModel, R2RParameters
+from .plant import Measurement
+
+
+class DisturbanceEstimate(NamedTuple):
+    """Estimated lumped disturbances of eqs. 21-23: N/s, rad/s^2, rad/s^2."""
+
+    d_T: float
+    d_u: float
+    d_r: float
+
+
+ZERO_ESTIMATE = DisturbanceEstimate(0.0, 0.0, 0.0)
+ESTIMATE_LABELS = ("d_T", "d_u", "d_r")
+
+
+class Surfaces(NamedTuple):
+    """Sliding surfaces (N, rad/s, rad/s) and drive saturation flags of one sample."""
+
+    S_T: float
+    S_u: float
+    S_r: float
+    saturated_u: bool = False
+    saturated_r: bool = False
+
+
+class NullObserver:
+    """No compensation: the estimate is always zero (eqs. 38-40)."""
+
+    kind = "none"
+
+    def reset(self) -> None:
+        pass
+
+    def update(self, m: Measurement, surfaces: Optional[Surfaces] = None) -> DisturbanceEstimate:
+        return ZERO_ESTIMATE
+
+
+class HighGainObserver:
+    """HGDOB with auxiliary variables (eqs. 53-56), exactly discretised.
+
+    Parameters
+    ----------
+    nominal : R2RParameters
+        Nominal model (f, g of eqs. 21-23).
+    period : float
+        Sample period h, s.
+    eps : (float, float, float)
+        Time constants eps_T, eps_u, eps_r, s.
+    """
+
+    kind = "hgdob"
+
+    def __init__(self, nominal: R2RParameters, period: float,
+                 eps: Tuple[float, float, float] = (1e-3, 1e-3, 1e-3),
+                 discretization: str = "exact"):
+        if discretization not in ("exact", "euler"):
+            raise ValueError(f"discretization must be 'exact' or 'euler', got {discretization!r}")
+        self.model = R2RModel(nominal)
+        self.period = float(period)
+        self.discretization = discretization
+        self.set_eps(eps)
+        self.reset()
+
+    def set_eps(self, eps: Sequence[float]) -> None:
+        """Change the time constants (takes effect at the next update)."""
+        if any(not (e > 0.0) for e in eps):
+            raise ValueError(f"eps must be positive, got {list(eps)}")
+        self.eps = tuple(float(e) for e in eps)
+        h = self.period
+        if self.discretization == "exact":
+            self._alpha = tuple(math.exp(-h / e) for e in self.eps)
+            self._beta = tuple((1.0 - a) / h for a in self._alpha)
+        else:
+            # explicit Euler of eqs. 54-56 at the sample period (for comparison only):
+            # chi[k] = (1 - h/eps) chi[k-1] - (h/eps)(x[k-1]/eps + f + g u), beta = 1/eps
+            self._alpha = tuple(1.0 - h / e for e in self.eps)
+            self._beta = tuple(1.0 / e for e in self.eps)
+
+    def reset(self) -> None:
+        self._chi: Optional[list] = None
+        self._prev: Optional[Tuple[float, ...]] = None
+        self._d = ZERO_ESTIMATE
+
+    def _model_terms(self, m: Measurement):
+        """(F_T, f_u, g_u, f_r, g_r) at a sample; F_T = f_T + g_T omega_u."""
+        c = self.model.coefficients(*self.model.radii(m.theta_u, m.theta_r))
+        f_T, g_T = self.model.tension_terms(c, m.tension, m.omega_u, m.omega_r)
+        f_u, g_u = self.model.unwinder_terms(c, m.tension, m.omega_u)
+        f_r, g_r = self.model.rewinder_terms(c, m.tension, m.omega_r)
+        return f_T + g_T * m.omega_u, f_u, g_u, f_r, g_r
+
+    def update(self, m: Measurement, surfaces: Optional[Surfaces] = None) -> DisturbanceEstimate:
+        x = (m.tension, m.omega_u, m.omega_r)
+        terms = self._model_terms(m)
+        if self._chi is None:
+            # start with d_bar = 0: chi = -beta x (eq. 53)
+            self._chi = [-b * xi for b, xi in zip(self._beta, x)]
+        else:
+            x0, t0 = self._prev
+            F_T0, f_u0, g_u0, f_r0, g_r0 = t0
+            F_T1, f_u1, g_u1, f_r1, g_r1 = terms
+            if self.discretization == "exact":
+                rates = (0.5 * (F_T0 + F_T1),
+                         0.5 * (f_u0 + f_u1) + 0.5 * (g_u0 + g_u1) * m.torque_u,
+                         0.5 * (f_r0 + f_r1) + 0.5 * (g_r0 + g_r1) * m.torque_r)
+            else:  # Euler evaluates the model at the start of the interval
+                rates = (F_T0, f_u0 + g_u0 * m.torque_u, f_r0 + g_r0 * m.torque_r)
+            self._chi = [a * chi - (1.0 - a) * (b * xp + rate)
+                         for a, b, chi, xp, rate in zip(self._alpha, self._beta, self._chi,
+                                                        x0, rates)]
+        self._prev = (x, terms)
+        d = [chi + b * xi for chi, b, xi in zip(self._chi, self._beta, x)]
+        self._d = DisturbanceEstimate(*d)
+        return self._d
+
+
+class FuzzyObserver:
+    """Adaptive fuzzy disturbance observer (eqs. 73-79) with projection.
+
+    Parameters
+    ----------
+    period : float
+        Sample period h, s.
+    rules : int
+        Number n of rules per channel.
+    ranges : (float, float, float)
+        Half widths of the universes of discourse of S_T (N), S_u, S_r (rad/s).
+    sigmas : (float, float, float)
+        Adaptation rates sigma_1..3 of eqs. 77-79.
+    bounds : (float, float, float)
+        Projection bounds of the rule outputs (N/s, rad/s^2, rad/s^2).
+    leakage : float
+        Sigma-modification rate, 1/s (0 = pure gradient law of the paper).
+    """
+
+    kind = "fuzzy"
+
+    def __init__(self, period: float, rules: int = 7,
+                 ranges: Tuple[float, float, float] = (0.5, 0.01, 0.01),
+                 sigmas: Tuple[float, float, float] = (2e4, 2e4, 2e4),
+                 bounds: Tuple[float, float, float] = (100.0, 20.0, 20.0),
+                 leakage: float = 0.0):
+        if rules < 2:
+            raise ValueError("a fuzzy observer needs at least 2 rules")
+        self.period = float(period)
+        self.rules = int(rules)
+        self.ranges = tuple(float(r) for r in ranges)
+        # Gaussian sets: centres evenly spread over [-range, range], width = spacing
+        self._centres = [np.linspace(-r, r, self.rules) for r in self.ranges]
+        self._inv_width2 = [1.0 / (2.0 * ((2.0 * r / (self.rules - 1)) ** 2))
+                            for r in self.ranges]
+        self.set_adaptation(sigmas, bounds, leakage)
+        self.reset()
+
+    def set_adaptation(self, sigmas: Sequence[float], bounds: Sequence[float],
+                       leakage: float) -> None:
+        """Change adaptation rates, projection bounds and leakage (next update)."""
+        self.sigmas = tuple(float(s) for s in sigmas)
+        self.bounds = tuple(float(b) for b in bounds)
+        self.leakage = float(leakage)
+
+    def reset(self) -> None:
+        self.weights = [np.zeros(self.rules) for _ in range(3)]
+
+    def firing_strengths(self, channel: int, s: float) -> np.ndarray:
+        """Normalised firing strengths Lambda(S) of one channel (eqs. 74-76)."""
+        z = np.exp(-((s - self._centres[channel]) ** 2) * self._inv_width2[channel])
+        total = z.sum()
+        if not total > 1e-300:  # far outside the universe: the outermost rule fires
+            z = np.zeros(self.rules)
+            z[0 if s < 0 else -1] = 1.0
+            return z
+        return z / total
+
+    def update(self, m: Measurement, surfaces: Optional[Surfaces] = None) -> DisturbanceEstimate:
+        if surfaces is None:
+            s = (0.0, 0.0, 0.0)
+            frozen = (True, True, True)
+        else:
+            s = (surfaces.S_T, surfaces.S_u, surfaces.S_r)
+            frozen = (surfaces.saturated_u, surfaces.saturated_u, surfaces.saturated_r)
+        h = self.period
+        out = []
+        for i in range(3):
+            lam = self.firing_strengths(i, s[i])
+            w = self.weights[i]
+            if not frozen[i]:
+                w = w + h * (self.sigmas[i] * s[i] * lam - self.leakage * w)  # eqs. 77-79
+                np.clip(w, -self.bounds[i], self.bounds[i], out=w)
+                self.weights[i] = w
+            out.append(float(w @ lam))
+        return DisturbanceEstimate(*out)
+
+
+def make_observer(params: Mapping[str, Any], kind: Optional[str] = None):
+    """Build the observer selected by ``observer.type`` (or ``kind``) from flat parameters."""
+    kind = kind or params["observer.type"]
+    period = 1.0 / params["loop.rate_hz"]
+    if kind == "none":
+        return NullObserver()
+    if kind == "hgdob":
+        return HighGainObserver(R2RParameters.from_flat(params), period,
+                                (params["observer.hgdob.eps_tension"],
+                                 params["observer.hgdob.eps_unwinder"],
+                                 params["observer.hgdob.eps_rewinder"]),
+                                params["observer.hgdob.discretization"])
+    if kind == "fuzzy":
+        f = "observer.fuzzy."
+        return FuzzyObserver(period, params[f + "rules"],
+                             (params[f + "range_tension"], params[f + "range_unwinder"],
+                              params[f + "range_rewinder"]),
+                             (params[f + "sigma_tension"], params[f + "sigma_unwinder"],
+                              params[f + "sigma_rewinder"]),
+                             (params[f + "bound_tension"], params[f + "bound_unwinder"],
+                              params[f + "bound_rewinder"]),
+                             params[f + "leakage"])
+    raise ValueError(f"unknown observer type {kind!r} (expected hgdob, fuzzy or none)")

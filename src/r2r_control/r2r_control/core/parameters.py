@@ -1,0 +1,571 @@
+"""Declarative parameter tables for the R2R stack (no ROS import).
+
+Every tunable value of the plant, the controller and the observers is described
+once here: name, type, default, SI unit, allowed range and a description.  The
+ROS 2 nodes turn these tables into ``ParameterDescriptor`` objects (see
+``r2r_control.ros.param_table``); the in-process simulation reads the very same
+parameter YAML files through :func:`load_parameter_file`, so a configuration
+means the same thing in both worlds.
+
+Defaults are the values of Section 5 of Dang et al. (2021) where the paper gives
+them; the values it leaves out are chosen from published practice for a PET film
+and say so in their description (see also ``config/paper_scenario.yaml``).
+
+Parameter names are flat, dot-separated ROS 2 names (``web.thickness``).  In a
+parameter YAML file they may be written nested (``web: {thickness: 5.0e-5}``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
+
+# Parameter types, named after rcl_interfaces/ParameterType.
+DOUBLE = "double"
+INTEGER = "integer"
+BOOL = "bool"
+STRING = "string"
+DOUBLE_ARRAY = "double_array"
+
+_TYPES = (DOUBLE, INTEGER, BOOL, STRING, DOUBLE_ARRAY)
+_FLOAT_RE = __import__("re").compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: what it is, its unit and the values it may take.
+
+    Attributes
+    ----------
+    name : str
+        Flat ROS 2 parameter name, e.g. ``"web.thickness"``.
+    type : str
+        One of ``double``, ``integer``, ``bool``, ``string``, ``double_array``.
+    default : Any
+        Default value (already of the right Python type).
+    unit : str
+        SI unit ("" for dimensionless, "-" for enumerations).
+    description : str
+        What the parameter means, with the paper equation where it appears.
+    minimum, maximum : float, optional
+        Inclusive bounds (for arrays: bounds of every element).
+    exclusive_minimum : bool
+        If true the value must be strictly greater than ``minimum``.
+    choices : tuple of str
+        Allowed values of a string parameter.
+    runtime : bool
+        Whether the parameter may change while a node runs (``ros2 param set``).
+        Physical plant parameters and the loop rate are fixed for a run.
+    """
+
+    name: str
+    type: str
+    default: Any
+    unit: str
+    description: str
+    minimum: Optional[float] = None
+    maximum: Optional[float] = None
+    exclusive_minimum: bool = False
+    choices: Tuple[str, ...] = ()
+    runtime: bool = False
+
+    def __post_init__(self) -> None:
+        if self.type not in _TYPES:
+            raise ValueError(f"{self.name}: unknown parameter type {self.type!r}")
+        reason = self.check(self.default)
+        if reason:
+            raise ValueError(f"default of {self.name} is invalid: {reason}")
+
+    # -- checking -----------------------------------------------------------------
+    def range_text(self) -> str:
+        """Human readable allowed range, e.g. ``(0, 1e+12] Pa``."""
+        if self.choices:
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        if self.minimum is None and self.maximum is None:
+            return "any finite value" if self.type in (DOUBLE, DOUBLE_ARRAY) else "any"
+        lo = "(" if self.exclusive_minimum else "["
+        lo_v = "-inf" if self.minimum is None else f"{self.minimum:g}"
+        hi_v = "inf" if self.maximum is None else f"{self.maximum:g}"
+        hi = ")" if self.maximum is None else "]"
+        unit = f" {self.unit}" if self.unit and self.unit != "-" else ""
+        return f"{lo}{lo_v}, {hi_v}{hi}{unit}"
+
+    def _check_number(self, value: float) -> Optional[str]:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return f"expected a number, got {type(value).__name__}"
+        if not math.isfinite(value):
+            return f"value {value!r} is not finite"
+        if self.minimum is not None:
+            if self.exclusive_minimum and not value > self.minimum:
+                return f"value {value:g} must be > {self.minimum:g}"
+            if not self.exclusive_minimum and value < self.minimum:
+                return f"value {value:g} must be >= {self.minimum:g}"
+        if self.maximum is not None and value > self.maximum:
+            return f"value {value:g} must be <= {self.maximum:g}"
+        return None
+
+    def check(self, value: Any) -> Optional[str]:
+        """Return ``None`` if ``value`` is allowed, else the reason it is not."""
+        if self.type == DOUBLE:
+            return self._check_number(value)
+        if self.type == INTEGER:
+            if isinstance(value, bool) or not isinstance(value, int):
+                return f"expected an integer, got {type(value).__name__}"
+            return self._check_number(value)
+        if self.type == BOOL:
+            return None if isinstance(value, bool) else f"expected a bool, got {type(value).__name__}"
+        if self.type == STRING:
+            if not isinstance(value, str):
+                return f"expected a string, got {type(value).__name__}"
+            if self.choices and value not in self.choices:
+                return f"value {value!r} is not {self.range_text()}"
+            return None
+        # DOUBLE_ARRAY
+        if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
+            return f"expected a list of numbers, got {type(value).__name__}"
+        if len(value) == 0:
+            return "expected at least one element"
+        for i, item in enumerate(value):
+            reason = self._check_number(item)
+            if reason:
+                return f"element {i}: {reason}"
+        return None
+
+    def coerce(self, value: Any) -> Any:
+        """Convert a YAML value to this parameter's Python type where lossless.
+
+        An integer written for a double parameter (``k_T2: 100``) is accepted as a
+        float; anything else is returned unchanged for :meth:`check` to judge.
+        """
+        if self.type == DOUBLE and isinstance(value, int) and not isinstance(value, bool):
+            return float(value)
+        if self.type == DOUBLE and isinstance(value, str) and _FLOAT_RE.match(value.strip()):
+            # PyYAML (YAML 1.1) reads 5e-05 as a string; ROS 2's parser reads a double.
+            return float(value)
+        if self.type == DOUBLE_ARRAY and isinstance(value, (list, tuple)):
+            return [float(v) if isinstance(v, int) and not isinstance(v, bool) else v for v in value]
+        return value
+
+
+def _d(name, default, unit, description, minimum=None, maximum=None, *, positive=False,
+       runtime=False) -> ParamSpec:
+    """Shorthand for a double parameter (``positive`` = strictly greater than minimum 0)."""
+    if positive and minimum is None:
+        minimum = 0.0
+    return ParamSpec(name, DOUBLE, float(default), unit, description, minimum, maximum,
+                     exclusive_minimum=positive, runtime=runtime)
+
+
+# -----------------------------------------------------------------------------------
+# The tables.  Each node's table is a union of these groups (see NODE_GROUPS).
+# -----------------------------------------------------------------------------------
+
+WEB_PARAMS: Tuple[ParamSpec, ...] = (
+    _d("web.youngs_modulus", 2.5e9, "Pa", "Young's modulus E of the web (eq. 1; Section 5).",
+       maximum=1e12, positive=True),
+    _d("web.width", 0.3, "m", "Web (and roll) width w (eqs. 2-3; Section 5).",
+       maximum=10.0, positive=True),
+    _d("web.thickness", 50e-6, "m",
+       "Web thickness a; S = w a (eqs. 1, 5, 12). Not in the paper: 50 um, a common PET film.",
+       maximum=0.01, positive=True),
+    _d("web.density", 1390.0, "kg/m^3",
+       "Web density rho (eq. 3). Not in the paper: 1390 kg/m^3, PET.", maximum=25000.0,
+       positive=True),
+    _d("web.span_length", 0.3, "m", "Free span length L between the rolls (eq. 1; Section 5).",
+       maximum=1000.0, positive=True),
+    _d("web.entry_tension", 50.0, "N",
+       "Tension T_in of the web entering the span, i.e. the wound-in tension of the unwind "
+       "roll (eq. 1; the paper writes T_d). Not in the paper: equal to the paper scenario's "
+       "tension set point, which makes c1 exactly the paper's.", 0.0, 1e6),
+    _d("web.break_tension", 500.0, "N",
+       "Tension at which the web breaks (plant ends the run). Not in the paper: about 1 % "
+       "strain of the default film.", positive=True, maximum=1e7),
+)
+
+
+def _roll_params(roll: str, radius: float, inertia: float, label: str) -> Tuple[ParamSpec, ...]:
+    return (
+        _d(f"{roll}.initial_radius", radius, "m",
+           f"Radius of the {label} roll at t = 0 (R_{roll[0]}0, Section 5).", maximum=10.0,
+           positive=True),
+        _d(f"{roll}.core_radius", 0.04, "m",
+           f"Radius R_c of the {label} core (eq. 3). Not in the paper: 40 mm, a 3-inch core.",
+           maximum=10.0, positive=True),
+        _d(f"{roll}.core_inertia", inertia, "kg m^2",
+           f"Inertia J_{roll[0]}0 of the {label} shaft, motor and empty core (eq. 3; Section 5).",
+           maximum=1e4, positive=True),
+        _d(f"{roll}.friction", 2.533e-5, "N m s",
+           f"Viscous friction coefficient b_f{roll[0]} of the {label} shaft (eq. 6; Section 5).",
+           0.0, 100.0),
+        _d(f"{roll}.torque_limit", 20.0, "N m",
+           f"Largest torque magnitude the {label} drive can apply. Not in the paper: four "
+           "times the steady-state torque of the paper scenario.", maximum=1e5, positive=True),
+    )
+
+
+ROLL_PARAMS: Tuple[ParamSpec, ...] = (
+    _roll_params("unwinder", 0.1, 1.5, "unwind") + _roll_params("rewinder", 0.05, 1.0, "rewind")
+)
+
+LOOP_PARAMS: Tuple[ParamSpec, ...] = (
+    _d("loop.rate_hz", 1000.0, "Hz", "Control (sample) rate: the plant publishes measurements "
+       "and takes torque commands at this rate.", 1.0, 100000.0),
+    _d("loop.duration", 10.0, "s", "Length of the run.", maximum=86400.0, positive=True),
+)
+
+PLANT_PARAMS: Tuple[ParamSpec, ...] = (
+    ParamSpec("plant.substeps", INTEGER, 4, "",
+              "RK4 integration substeps per control period (torques held over the period).",
+              1, 10000),
+    _d("plant.initial_tension", 40.0, "N",
+       "Web tension at t = 0; the speeds start at the tension equilibrium for it. Not in the "
+       "paper: 10 N below the set point so that the runs show a transient.", 0.0, 1e6),
+    _d("plant.initial_line_speed", 1.0, "m/s",
+       "Rewinder surface speed v_r at t = 0. Not in the paper: 1 m/s.", 0.0, 100.0),
+    _d("plant.mismatch.inertia_scale", 1.0, "",
+       "True core inertias J_u0, J_r0 = nominal x this factor (the paper's Delta c_i).",
+       0.01, 100.0, positive=True),
+    _d("plant.mismatch.friction_scale", 1.0, "",
+       "True friction coefficients = nominal x this factor.", 0.0, 1e6),
+    _d("plant.mismatch.modulus_scale", 1.0, "",
+       "True Young's modulus = nominal x this factor.", 0.01, 100.0, positive=True),
+    _d("plant.noise.tension_std", 0.0, "N",
+       "Standard deviation of white noise added to the published tension.", 0.0, 1e4),
+    _d("plant.noise.speed_std", 0.0, "rad/s",
+       "Standard deviation of white noise added to the published roll speeds.", 0.0, 1e3),
+    ParamSpec("plant.noise.seed", INTEGER, 0, "", "Seed of the measurement noise generator.",
+              0, 2**31 - 1),
+)
+
+
+def _disturbance_params(channel: str, amplitude: float, unit: str, eq: str) -> Tuple[ParamSpec, ...]:
+    base = f"disturbance.{channel}"
+    return (
+        _d(f"{base}.amplitude", amplitude, unit,
+           f"Amplitude of the external disturbance d_{channel[0] if channel != 'tension' else 'T'} "
+           f"= offset + amplitude sin(frequency t + phase) added to {eq} (Section 5).",
+           0.0, 1e6, runtime=True),
+        _d(f"{base}.frequency", 3.0, "rad/s", f"Angular frequency of the {channel} disturbance "
+           "(Section 5: 3 rad/s).", 0.0, 1e5, runtime=True),
+        _d(f"{base}.phase", 0.0, "rad", f"Phase of the {channel} disturbance.", -1e3, 1e3,
+           runtime=True),
+        _d(f"{base}.offset", 0.0, unit, f"Constant part of the {channel} disturbance.", -1e6, 1e6,
+           runtime=True),
+    )
+
+
+DISTURBANCE_PARAMS: Tuple[ParamSpec, ...] = (
+    _disturbance_params("tension", 0.9, "N/s", "dT/dt (eq. 21)")
+    + _disturbance_params("unwinder", 0.3, "rad/s^2", "d(omega_u)/dt (eq. 22)")
+    + _disturbance_params("rewinder", 0.6, "rad/s^2", "d(omega_r)/dt (eq. 23)")
+)
+
+SETPOINT_PARAMS: Tuple[ParamSpec, ...] = (
+    ParamSpec("setpoint.tension.times", DOUBLE_ARRAY, [0.0], "s",
+              "Breakpoint times of the piecewise-linear tension set point T_d(t).", 0.0, None,
+              runtime=True),
+    ParamSpec("setpoint.tension.values", DOUBLE_ARRAY, [50.0], "N",
+              "Tension set point T_d at the breakpoints (eq. 26). Not in the paper: 50 N, about "
+              "0.13 % strain of the default film.", 0.0, 1e6, runtime=True),
+    ParamSpec("setpoint.line_speed.times", DOUBLE_ARRAY, [0.0], "s",
+              "Breakpoint times of the piecewise-linear line speed set point.", 0.0, None,
+              runtime=True),
+    ParamSpec("setpoint.line_speed.values", DOUBLE_ARRAY, [1.0], "m/s",
+              "Rewinder surface speed set point v_ref; W_rd = v_ref / r_r (eq. 28). Not in the "
+              "paper: 1 m/s.", 0.0, 100.0, runtime=True),
+)
+
+CONTROLLER_PARAMS: Tuple[ParamSpec, ...] = (
+    ParamSpec("controller.switching", STRING, "saturation", "-",
+              "Switching function of the sliding-mode terms: 'sign' (eq. 33) or 'saturation' "
+              "(boundary layer, the paper's Section 5 baseline).", choices=("sign", "saturation"),
+              runtime=True),
+    _d("controller.k_T1", 5.0, "N/s", "Switching gain of the tension loop (eq. 32).", 0.0, 1e6,
+       runtime=True),
+    _d("controller.k_T2", 100.0, "1/s", "Proportional gain of the tension loop (eq. 32).",
+       0.0, 1e6, positive=True, runtime=True),
+    _d("controller.k_u1", 5.0, "rad/s^2", "Switching gain of the unwinder speed loop (eq. 35).",
+       0.0, 1e6, runtime=True),
+    _d("controller.k_u2", 100.0, "1/s", "Proportional gain of the unwinder speed loop (eq. 35).",
+       0.0, 1e6, positive=True, runtime=True),
+    _d("controller.k_r1", 5.0, "rad/s^2", "Switching gain of the rewinder speed loop (eq. 37).",
+       0.0, 1e6, runtime=True),
+    _d("controller.k_r2", 100.0, "1/s", "Proportional gain of the rewinder speed loop (eq. 37).",
+       0.0, 1e6, positive=True, runtime=True),
+    _d("controller.boundary_layer.tension", 0.05, "N",
+       "Boundary layer width phi_T of sat(S_T / phi_T) when switching = 'saturation'. Not in "
+       "the paper: ten quasi-sliding bands k_T1/rate.", 0.0, 1e6, positive=True, runtime=True),
+    _d("controller.boundary_layer.unwinder", 0.05, "rad/s",
+       "Boundary layer width of sat(S_u / phi_u).", 0.0, 1e6, positive=True, runtime=True),
+    _d("controller.boundary_layer.rewinder", 0.05, "rad/s",
+       "Boundary layer width of sat(S_r / phi_r).", 0.0, 1e6, positive=True, runtime=True),
+)
+
+OBSERVER_PARAMS: Tuple[ParamSpec, ...] = (
+    ParamSpec("observer.type", STRING, "hgdob", "-",
+              "Disturbance observer: 'hgdob' (eqs. 53-56), 'fuzzy' (eqs. 73-79) or 'none' "
+              "(no compensation).", choices=("hgdob", "fuzzy", "none")),
+    ParamSpec("observer.hgdob.discretization", STRING, "exact", "-",
+              "'exact': zero-order-hold exact discretisation of eqs. 54-56 (stable and "
+              "unbiased at any rate); 'euler': explicit Euler at the sample period, kept only "
+              "for comparison (unstable for eps < period/2).", choices=("exact", "euler")),
+    _d("observer.hgdob.eps_tension", 1e-3, "s", "HGDOB time constant eps_T (eq. 54; Section 5).",
+       0.0, 100.0, positive=True, runtime=True),
+    _d("observer.hgdob.eps_unwinder", 1e-3, "s", "HGDOB time constant eps_u (eq. 55).",
+       0.0, 100.0, positive=True, runtime=True),
+    _d("observer.hgdob.eps_rewinder", 1e-3, "s", "HGDOB time constant eps_r (eq. 56).",
+       0.0, 100.0, positive=True, runtime=True),
+    ParamSpec("observer.fuzzy.rules", INTEGER, 7, "",
+              "Number n of fuzzy rules per channel (eq. 73): Gaussian sets evenly spread over "
+              "[-range, +range] of the sliding surface. Not in the paper.", 2, 101),
+    _d("observer.fuzzy.sigma_tension", 5e4, "1/s^2",
+       "Adaptation rate sigma_1 (eq. 77). Not in the paper: see README.", 0.0, 1e9,
+       positive=True, runtime=True),
+    _d("observer.fuzzy.sigma_unwinder", 5e4, "1/s^2",
+       "Adaptation rate sigma_2 (eq. 78).", 0.0, 1e9, positive=True, runtime=True),
+    _d("observer.fuzzy.sigma_rewinder", 5e4, "1/s^2",
+       "Adaptation rate sigma_3 (eq. 79).", 0.0, 1e9, positive=True, runtime=True),
+    _d("observer.fuzzy.range_tension", 0.5, "N",
+       "Half width of the universe of discourse of S_T.", 0.0, 1e6, positive=True),
+    _d("observer.fuzzy.range_unwinder", 0.01, "rad/s",
+       "Half width of the universe of discourse of S_u.", 0.0, 1e6, positive=True),
+    _d("observer.fuzzy.range_rewinder", 0.01, "rad/s",
+       "Half width of the universe of discourse of S_r.", 0.0, 1e6, positive=True),
+    _d("observer.fuzzy.bound_tension", 100.0, "N/s",
+       "Projection bound on every rule output D_Ti (no estimate beyond it).", 0.0, 1e9,
+       positive=True, runtime=True),
+    _d("observer.fuzzy.bound_unwinder", 20.0, "rad/s^2",
+       "Projection bound on every rule output D_ui.", 0.0, 1e9, positive=True, runtime=True),
+    _d("observer.fuzzy.bound_rewinder", 20.0, "rad/s^2",
+       "Projection bound on every rule output D_ri.", 0.0, 1e9, positive=True, runtime=True),
+    _d("observer.fuzzy.leakage", 0.0, "1/s",
+       "Sigma-modification leakage of the rule outputs (0 = off).", 0.0, 1e6, runtime=True),
+)
+
+GROUPS: Dict[str, Tuple[ParamSpec, ...]] = {
+    "web": WEB_PARAMS,
+    "rolls": ROLL_PARAMS,
+    "loop": LOOP_PARAMS,
+    "plant": PLANT_PARAMS,
+    "disturbance": DISTURBANCE_PARAMS,
+    "setpoint": SETPOINT_PARAMS,
+    "controller": CONTROLLER_PARAMS,
+    "observer": OBSERVER_PARAMS,
+}
+
+#: Which groups each node declares.  Physical parameters are shared: the controller and
+#: the observer use them as the nominal model, the plant scales them by plant.mismatch.*.
+NODE_GROUPS: Dict[str, Tuple[str, ...]] = {
+    "plant": ("web", "rolls", "loop", "plant", "disturbance"),
+    "observer": ("web", "rolls", "loop", "observer"),
+    "controller": ("web", "rolls", "loop", "setpoint", "controller"),
+}
+
+ALL_PARAMS: Tuple[ParamSpec, ...] = tuple(p for g in GROUPS.values() for p in g)
+SPECS: Dict[str, ParamSpec] = {p.name: p for p in ALL_PARAMS}
+
+
+def node_table(node: str) -> Tuple[ParamSpec, ...]:
+    """The parameter table of one node (``plant``, ``observer`` or ``controller``)."""
+    return tuple(p for g in NODE_GROUPS[node] for p in GROUPS[g])
+
+
+def defaults(specs: Iterable[ParamSpec] = ALL_PARAMS) -> Dict[str, Any]:
+    """Default values as a flat ``{name: value}`` dict (arrays copied)."""
+    return {p.name: (list(p.default) if p.type == DOUBLE_ARRAY else p.default) for p in specs}
+
+
+class ParameterError(ValueError):
+    """A parameter set was refused; ``errors`` lists every reason."""
+
+    def __init__(self, errors: List[str], source: str = ""):
+        self.errors = list(errors)
+        where = f" in {source}" if source else ""
+        super().__init__(f"invalid parameters{where}:\n  " + "\n  ".join(self.errors))
+
+
+def cross_check(params: Mapping[str, Any]) -> List[str]:
+    """Constraints that involve several parameters; returns the reasons for refusal.
+
+    Only constraints whose parameters are all present are checked, so a node can check
+    its own subset.
+    """
+    errors: List[str] = []
+
+    def have(*names: str) -> bool:
+        return all(n in params for n in names)
+
+    for roll in ("unwinder", "rewinder"):
+        r0, rc = f"{roll}.initial_radius", f"{roll}.core_radius"
+        if have(r0, rc) and not params[r0] > params[rc]:
+            errors.append(f"{r0} = {params[r0]:g} m must be larger than {rc} = {params[rc]:g} m "
+                          "(a roll cannot start below its core)")
+    for sp in ("setpoint.tension", "setpoint.line_speed"):
+        t, v = f"{sp}.times", f"{sp}.values"
+        if have(t, v):
+            times, values = params[t], params[v]
+            if len(times) != len(values):
+                errors.append(f"{t} has {len(times)} elements but {v} has {len(values)}")
+            elif any(b <= a for a, b in zip(times, times[1:])):
+                errors.append(f"{t} = {list(times)} must be strictly increasing")
+    if have("loop.rate_hz"):
+        period = 1.0 / params["loop.rate_hz"]
+        for ch in ("tension", "unwinder", "rewinder"):
+            name = f"observer.hgdob.eps_{ch}"
+            if have(name) and params.get("observer.type", "hgdob") == "hgdob":
+                if (params.get("observer.hgdob.discretization") == "euler"
+                        and not params[name] > 0.5 * period):
+                    errors.append(f"{name} = {params[name]:g} s: explicit Euler at the sample "
+                                  f"period {period:g} s is unstable unless eps > period/2")
+                # The exact discretisation is stable for any ratio, but an observer whose
+                # time constant is far below the sample period only differentiates noise.
+                if params[name] < 0.1 * period:
+                    errors.append(f"{name} = {params[name]:g} s is below a tenth of the sample "
+                                  f"period {period:g} s (loop.rate_hz = {params['loop.rate_hz']:g})"
+                                  ": raise the rate or eps")
+    if have("web.entry_tension", "web.youngs_modulus", "web.width", "web.thickness"):
+        es = params["web.youngs_modulus"] * params["web.width"] * params["web.thickness"]
+        if params["web.entry_tension"] >= es:
+            errors.append(f"web.entry_tension = {params['web.entry_tension']:g} N must be below "
+                          f"E S = {es:g} N")
+    return errors
+
+
+def validate(params: Mapping[str, Any], specs: Iterable[ParamSpec] = ALL_PARAMS,
+             source: str = "") -> Dict[str, Any]:
+    """Check a complete parameter set and return it coerced to the declared types.
+
+    Raises
+    ------
+    ParameterError
+        Listing every parameter that is out of range, of the wrong type, or violates a
+        cross-parameter constraint, each message naming the parameter, its value and
+        the allowed range.
+    """
+    specs = tuple(specs)
+    out: Dict[str, Any] = {}
+    errors: List[str] = []
+    for p in specs:
+        value = p.coerce(params.get(p.name, p.default))
+        reason = p.check(value)
+        if reason:
+            errors.append(f"{p.name} = {value!r}: {reason} (allowed: {p.range_text()})")
+        out[p.name] = value
+    if not errors:
+        errors += cross_check(out)
+    if errors:
+        raise ParameterError(errors, source)
+    return out
+
+
+# -----------------------------------------------------------------------------------
+# Parameter YAML files (the ROS 2 format, read without ROS)
+# -----------------------------------------------------------------------------------
+
+def _flatten(prefix: str, tree: Any, out: Dict[str, Any]) -> None:
+    if isinstance(tree, dict):
+        for key, value in tree.items():
+            _flatten(f"{prefix}.{key}" if prefix else str(key), value, out)
+    else:
+        out[prefix] = tree
+
+
+def parse_parameter_yaml(text: str, node_names: Sequence[str] = ("plant", "observer",
+                                                                   "controller"),
+                         source: str = "<string>") -> Dict[str, Any]:
+    """Flatten a ROS 2 parameter YAML document into ``{name: value}``.
+
+    Sections ``/**`` and ``<node>`` (with or without a leading ``/``) are merged in that
+    order for every node in ``node_names``; later sections override earlier ones.
+    Unknown parameter names are refused (a typo must not silently fall back to a
+    default).
+    """
+    import yaml  # local: PyYAML is only needed for files
+
+    try:
+        doc = yaml.safe_load(text) or {}
+    except yaml.YAMLError as exc:
+        raise ParameterError([f"not valid YAML: {exc}"], source) from None
+    if not isinstance(doc, dict):
+        raise ParameterError(["top level must be a mapping of node names"], source)
+    flat: Dict[str, Any] = {}
+    errors: List[str] = []
+    wanted = ["/**"] + [n for n in node_names] + ["/" + n for n in node_names]
+    for key, section in doc.items():
+        if key not in wanted:
+            errors.append(f"section {key!r} names no node of this stack (expected /** or one of "
+                          f"{', '.join(node_names)})")
+            continue
+        if not isinstance(section, dict) or "ros__parameters" not in section:
+            errors.append(f"section {key!r} has no ros__parameters mapping")
+            continue
+        part: Dict[str, Any] = {}
+        _flatten("", section["ros__parameters"] or {}, part)
+        for name in part:
+            if name not in SPECS and not name.startswith("use_sim_time"):
+                errors.append(f"unknown parameter {name!r} in section {key!r}")
+        flat.update({k: v for k, v in part.items() if k in SPECS})
+    if errors:
+        raise ParameterError(errors, source)
+    return flat
+
+
+def load_parameter_files(paths: Sequence[str], node_names: Sequence[str] = (
+        "plant", "observer", "controller")) -> Dict[str, Any]:
+    """Read ROS 2 parameter YAML files (later files override earlier ones, as with several
+    ``--params-file`` arguments) into a validated flat dict with defaults filled in."""
+    if isinstance(paths, (str, bytes)) or hasattr(paths, "__fspath__"):
+        paths = [paths]
+    flat: Dict[str, Any] = {}
+    for path in paths:
+        try:
+            with open(path, "r", encoding="utf-8") as fh:
+                text = fh.read()
+        except OSError as exc:
+            raise ParameterError([f"cannot read file: {exc.strerror}"], str(path)) from None
+        flat.update(parse_parameter_yaml(text, node_names, source=str(path)))
+    return validate({**defaults(), **flat}, source=", ".join(str(p) for p in paths))
+
+
+def load_parameter_file(path: str, node_names: Sequence[str] = ("plant", "observer",
+                                                                "controller")) -> Dict[str, Any]:
+    """Read one ROS 2 parameter YAML file (see :func:`load_parameter_files`)."""
+    return load_parameter_files([path], node_names)
+
+
+def _yaml_value(spec: ParamSpec, value: Any) -> str:
+    if spec.type == DOUBLE:
+        text = repr(float(value))
+        if "e" in text and "." not in text.split("e")[0]:
+            mantissa, exponent = text.split("e")
+            text = f"{mantissa}.0e{exponent}"  # YAML 1.1 needs the dot to see a float
+        return text if ("e" in text or "." in text) else text + ".0"
+    if spec.type == DOUBLE_ARRAY:
+        return "[" + ", ".join(_yaml_value(ParamSpec(spec.name, DOUBLE, 0.0, "", ""), v)
+                               for v in value) + "]"
+    if spec.type == BOOL:
+        return "true" if value else "false"
+    if spec.type == STRING:
+        return f'"{value}"'
+    return str(value)
+
+
+def template_yaml() -> str:
+    """A commented ROS 2 parameter file with every parameter at its default.
+
+    ``config/template.yaml`` is this text; a test checks it is up to date.
+    """
+    lines = ["# Every parameter of the r2r_control stack at its default value.",
+             "# Generated by: python -m r2r_control.compare --write-template config/template.yaml",
+             "# Format: ROS 2 parameter YAML (--ros-args --params-file FILE). '/**' applies to",
+             "# every node; each node reads the names it declares (see the README table).",
+             "/**:", "  ros__parameters:"]
+    for group, specs in GROUPS.items():
+        lines.append(f"    # ---- {group} " + "-" * (70 - len(group)))
+        for p in specs:
+            unit = "" if p.unit in ("", "-") else f" [{p.unit}]"
+            rt = "" if p.runtime else " Fixed for a run."
+            lines.append(f"    # {p.description}{unit} Allowed: {p.range_text()}.{rt}")
+            lines.append(f"    {p.name}: {_yaml_value(p, p.default)}")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,265 @@
+"""Simulator of the single-span unwinder-web-rewinder plant.
+
+State: z (tension state, N), omega_u, omega_r (rad/s), theta_u, theta_r (rad).
+The radii follow from the angles (eq. 20) and the inertias from the radii (eq. 3),
+so radius and inertia change exactly as eqs. 3-5 and 11-12 say.
+
+Physics kept, not ignored:
+
+* **Slack web.**  A slack web carries no load: the tension is T = max(z, 0), where
+  z obeys eq. 1 with T in the v_r T term.  A negative z is the slack length in
+  tension units (slack = -z L / (E S)): the web must first be taken up again
+  before it carries tension.
+* **Drive limits.**  Commanded torques are clipped to +-torque_limit.
+* **Core and break.**  The run ends with a reason when the unwinder reaches its
+  core (``"unwinder reached its core"``) or the tension exceeds the break tension.
+* **Disturbances.**  The Section 5 external disturbances d_T, d_u, d_r are added to
+  dT/dt, d omega_u/dt and d omega_r/dt (eqs. 21-23).
+
+Integration: classical fourth-order Runge-Kutta with ``substeps`` steps per control
+period, the torques held constant over the period (zero-order hold, as a drive
+does between two commands); the disturbances are evaluated at each RK stage.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass
+from typing import Any, Mapping, NamedTuple, Optional, Tuple
+
+from .model import R2RModel, R2RParameters
+from .signals import Sinusoid
+
+
+class Measurement(NamedTuple):
+    """What the plant publishes at one sample (SI units).
+
+    ``torque_u``/``torque_r`` are the torques applied over the interval that ends at
+    ``t`` (zero at t = 0).  ``web_length`` is the web length wound on the rewinder.
+    """
+
+    t: float
+    tension: float
+    omega_u: float
+    omega_r: float
+    theta_u: float
+    theta_r: float
+    torque_u: float
+    torque_r: float
+    line_speed: float
+    web_length: float
+
+
+class Truth(NamedTuple):
+    """Ground truth at one sample, for analysis only (never fed to a controller).
+
+    ``d_*`` are the lumped disturbances of eqs. 21-23 with respect to the nominal
+    model (external disturbance plus the model mismatch terms), evaluated with the
+    state at ``t`` and the torques applied over the interval ending at ``t``;
+    ``ext_*`` are the injected external disturbances alone.
+    """
+
+    t: float
+    tension: float
+    omega_u: float
+    omega_r: float
+    r_u: float
+    r_r: float
+    J_u: float
+    J_r: float
+    d_T: float
+    d_u: float
+    d_r: float
+    ext_T: float
+    ext_u: float
+    ext_r: float
+    slack: float
+
+
+@dataclass
+class PlantConfig:
+    """Everything the plant simulator needs, from a flat parameter dict."""
+
+    nominal: R2RParameters
+    true: R2RParameters
+    period: float
+    substeps: int
+    initial_tension: float
+    initial_line_speed: float
+    d_T: Sinusoid
+    d_u: Sinusoid
+    d_r: Sinusoid
+    tension_noise_std: float = 0.0
+    speed_noise_std: float = 0.0
+    noise_seed: int = 0
+
+    @classmethod
+    def from_flat(cls, params: Mapping[str, Any]) -> "PlantConfig":
+        nominal = R2RParameters.from_flat(params)
+        true = nominal.with_mismatch(
+            inertia_scale=params["plant.mismatch.inertia_scale"],
+            friction_scale=params["plant.mismatch.friction_scale"],
+            modulus_scale=params["plant.mismatch.modulus_scale"])
+        return cls(nominal=nominal, true=true, period=1.0 / params["loop.rate_hz"],
+                   substeps=int(params["plant.substeps"]),
+                   initial_tension=params["plant.initial_tension"],
+                   initial_line_speed=params["plant.initial_line_speed"],
+                   d_T=Sinusoid.from_flat(params, "tension"),
+                   d_u=Sinusoid.from_flat(params, "unwinder"),
+                   d_r=Sinusoid.from_flat(params, "rewinder"),
+                   tension_noise_std=params["plant.noise.tension_std"],
+                   speed_noise_std=params["plant.noise.speed_std"],
+                   noise_seed=int(params["plant.noise.seed"]))
+
+
+class Plant:
+    """The "true" R2R system, advanced one control period at a time.
+
+    Parameters
+    ----------
+    config : PlantConfig
+        True and nominal parameters, sample period, substeps, initial state and
+        disturbances.
+
+    Examples
+    --------
+    >>> plant = Plant(config)            # doctest: +SKIP
+    >>> m = plant.measure()              # sample k = 0
+    >>> plant.step(5.0, 2.5)             # hold 5 N m / 2.5 N m for one period
+    """
+
+    def __init__(self, config: PlantConfig):
+        self.config = config
+        self.model = R2RModel(config.true)
+        self.nominal_model = R2RModel(config.nominal)
+        self._p = config.true
+        w = config.true.web
+        self._es, self._L, self._T_in = w.stiffness, w.span_length, w.entry_tension
+        self._a_over_2pi = w.thickness / (2.0 * math.pi)
+        self._Ru0 = config.true.unwinder.initial_radius
+        self._Rr0 = config.true.rewinder.initial_radius
+        self._Rcu = config.true.unwinder.core_radius
+        self._lim_u = config.true.unwinder.torque_limit
+        self._lim_r = config.true.rewinder.torque_limit
+        self.reset()
+
+    # -- state -------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Start at t = 0 in tension equilibrium at the initial tension and line speed."""
+        cfg = self.config
+        w_u, w_r = self.model.equilibrium_speeds(cfg.initial_tension, cfg.initial_line_speed)
+        self.t = 0.0
+        self.step_index = 0
+        self.state = [cfg.initial_tension, w_u, w_r, 0.0, 0.0]
+        self.applied = (0.0, 0.0)
+        self.ended: Optional[str] = None
+        self._rng = random.Random(cfg.noise_seed)
+
+    @property
+    def tension(self) -> float:
+        """True web tension T = max(z, 0), N."""
+        return max(self.state[0], 0.0)
+
+    # -- dynamics ------------------------------------------------------------------------
+    def derivatives(self, t: float, x, torque_u: float, torque_r: float) -> Tuple[float, ...]:
+        """Time derivative of the state [z, omega_u, omega_r, theta_u, theta_r].
+
+        Eq. 1 for the tension (with the slack rule), eqs. 18-19 for the rolls, plus the
+        external disturbances of Section 5.
+        """
+        z, w_u, w_r, th_u, th_r = x
+        tension = z if z > 0.0 else 0.0
+        c = self.model.coefficients(self._Ru0 - self._a_over_2pi * th_u,
+                                    self._Rr0 + self._a_over_2pi * th_r)
+        cfg = self.config
+        dz = c.c1 * w_u + c.c2 * w_r * tension + c.c3 * w_r + cfg.d_T(t)
+        dw_u = c.c4 * torque_u + c.c5 * tension + c.c6 * w_u + c.c7 * w_u * w_u + cfg.d_u(t)
+        dw_r = c.c8 * torque_r + c.c9 * tension + c.c10 * w_r + c.c11 * w_r * w_r + cfg.d_r(t)
+        return dz, dw_u, dw_r, w_u, w_r
+
+    def clip_torques(self, torque_u: float, torque_r: float) -> Tuple[float, float]:
+        """Torques the drives can really apply (clipped to +-torque_limit, NaN -> 0)."""
+        def clip(m: float, lim: float) -> float:
+            if m != m:  # NaN: a drive never applies an undefined torque
+                return 0.0
+            return lim if m > lim else (-lim if m < -lim else m)
+
+        return clip(torque_u, self._lim_u), clip(torque_r, self._lim_r)
+
+    def step(self, torque_u: float, torque_r: float) -> Optional[str]:
+        """Advance one control period with the torques held; returns the end reason
+        (or ``None`` while the run can go on)."""
+        if self.ended:
+            return self.ended
+        m_u, m_r = self.clip_torques(torque_u, torque_r)
+        n = self.config.substeps
+        h = self.config.period / n
+        x = self.state
+        t = self.t
+        f = self.derivatives
+        for _ in range(n):
+            k1 = f(t, x, m_u, m_r)
+            x2 = [xi + 0.5 * h * ki for xi, ki in zip(x, k1)]
+            k2 = f(t + 0.5 * h, x2, m_u, m_r)
+            x3 = [xi + 0.5 * h * ki for xi, ki in zip(x, k2)]
+            k3 = f(t + 0.5 * h, x3, m_u, m_r)
+            x4 = [xi + h * ki for xi, ki in zip(x, k3)]
+            k4 = f(t + h, x4, m_u, m_r)
+            x = [xi + (h / 6.0) * (a + 2.0 * b + 2.0 * cc + d)
+                 for xi, a, b, cc, d in zip(x, k1, k2, k3, k4)]
+            t += h
+        self.step_index += 1
+        self.t = self.step_index * self.config.period  # no drift of the sample clock
+        self.state = x
+        self.applied = (m_u, m_r)
+        self.ended = self._check_limits()
+        return self.ended
+
+    def _check_limits(self) -> Optional[str]:
+        z, w_u, w_r, th_u, th_r = self.state
+        r_u = self._Ru0 - self._a_over_2pi * th_u
+        if r_u <= self._Rcu:
+            return (f"unwinder reached its core (r_u = {r_u:.6g} m <= core radius "
+                    f"{self._Rcu:g} m) at t = {self.t:.6g} s")
+        if z > self._p.web.break_tension:
+            return (f"web broke: tension {z:.6g} N above break tension "
+                    f"{self._p.web.break_tension:g} N at t = {self.t:.6g} s")
+        if not all(math.isfinite(v) for v in self.state):
+            return f"plant state is not finite at t = {self.t:.6g} s"
+        return None
+
+    # -- outputs -------------------------------------------------------------------------
+    def measure(self) -> Measurement:
+        """The sample at the current time, with measurement noise if configured."""
+        z, w_u, w_r, th_u, th_r = self.state
+        cfg = self.config
+        tension = z if z > 0.0 else 0.0
+        if cfg.tension_noise_std > 0.0:
+            tension += self._rng.gauss(0.0, cfg.tension_noise_std)
+        if cfg.speed_noise_std > 0.0:
+            w_u += self._rng.gauss(0.0, cfg.speed_noise_std)
+            w_r += self._rng.gauss(0.0, cfg.speed_noise_std)
+        r_r = self._Rr0 + self._a_over_2pi * th_r
+        web_length = self._Rr0 * th_r + 0.5 * self._a_over_2pi * th_r * th_r
+        return Measurement(self.t, tension, w_u, w_r, th_u, th_r, self.applied[0],
+                           self.applied[1], w_r * r_r, web_length)
+
+    def truth(self) -> Truth:
+        """Ground truth at the current time (lumped disturbances w.r.t. the nominal model)."""
+        z, w_u, w_r, th_u, th_r = self.state
+        tension = z if z > 0.0 else 0.0
+        m_u, m_r = self.applied
+        t = self.t
+        dz, dw_u, dw_r, _, _ = self.derivatives(t, self.state, m_u, m_r)
+        if z <= 0.0 and dz < 0.0:
+            dT = 0.0
+        else:
+            dT = dz
+        nT, nu, nr = self.nominal_model.rates(tension, w_u, w_r, th_u, th_r, m_u, m_r)
+        r_u, r_r = self.model.radii(th_u, th_r)
+        J_u, J_r = self.model.inertias(r_u, r_r)
+        cfg = self.config
+        slack = -z * self._L / self._es if z < 0.0 else 0.0
+        return Truth(t, tension, w_u, w_r, r_u, r_r, J_u, J_r, dT - nT, dw_u - nu, dw_r - nr,
+                     cfg.d_T(t), cfg.d_u(t), cfg.d_r(t), slack)

@@ -1,0 +1,151 @@
+"""In-process closed-loop simulation: plant + observer + cascaded SMC in one loop.
+
+The order of data within one sample k (the same order the ROS node stack uses in
+lockstep mode):
+
+1. the plant publishes measurement k (state at t_k, torques applied over k-1 -> k);
+2. the observer computes estimate k from measurement k and the controller's surfaces
+   of sample k-1;
+3. the controller computes the torques k from measurement k and estimate k;
+4. the plant holds torques k over [t_k, t_k+1] and integrates to sample k+1.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from typing import Any, Dict, Mapping, Optional
+
+import numpy as np
+
+from . import parameters as P
+from .controller import INTERNAL_LABELS, CascadedSMC, ControlOutput
+from .metrics import summarize
+from .observers import ESTIMATE_LABELS, Surfaces, make_observer
+from .plant import Measurement, Plant, PlantConfig, Truth
+
+MEASUREMENT_LABELS = Measurement._fields
+TRUTH_LABELS = Truth._fields
+
+
+@dataclass
+class SimulationResult:
+    """Time series of one run (one row per sample) and its summary.
+
+    Attributes
+    ----------
+    params : dict
+        The complete flat parameter set of the run.
+    measurement, truth, estimate, control : dict of numpy arrays
+        Columns named as in :class:`Measurement`, :class:`Truth`, ``ESTIMATE_LABELS``
+        and :class:`ControlOutput`.
+    end_reason : str or None
+        Why the run stopped early (None if it ran its full duration).
+    summary : dict
+        Tracking metrics (see :func:`r2r_control.core.metrics.summarize`).
+    """
+
+    params: Dict[str, Any]
+    measurement: Dict[str, np.ndarray]
+    truth: Dict[str, np.ndarray]
+    estimate: Dict[str, np.ndarray]
+    control: Dict[str, np.ndarray]
+    end_reason: Optional[str]
+    summary: Dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.measurement["t"]
+
+    def save(self, directory: str) -> str:
+        """Write ``timeseries.npz`` and ``summary.json`` into ``directory``."""
+        os.makedirs(directory, exist_ok=True)
+        arrays = {}
+        for group in ("measurement", "truth", "estimate", "control"):
+            for k, v in getattr(self, group).items():
+                arrays[f"{group}.{k}"] = v
+        np.savez_compressed(os.path.join(directory, "timeseries.npz"), **arrays)
+        with open(os.path.join(directory, "summary.json"), "w", encoding="utf-8") as fh:
+            json.dump({"summary": self.summary, "end_reason": self.end_reason,
+                       "params": self.params}, fh, indent=2, sort_keys=True)
+        return directory
+
+
+def run_label(params: Mapping[str, Any]) -> str:
+    """Short name of a run: ``<observer>-<switching>``, e.g. ``hgdob-sign``."""
+    return f"{params['observer.type']}-{params['controller.switching']}"
+
+
+def simulate(params: Optional[Mapping[str, Any]] = None, **overrides: Any) -> SimulationResult:
+    """Run one scenario in process and return its time series and metrics.
+
+    Parameters
+    ----------
+    params : mapping, optional
+        Flat parameter dict (missing names take their defaults).
+    **overrides
+        Parameter overrides with ``__`` for ``.``, e.g. ``observer__type="fuzzy"``.
+
+    Returns
+    -------
+    SimulationResult
+    """
+    flat = {**P.defaults(), **(params or {})}
+    for key, value in overrides.items():
+        flat[key.replace("__", ".")] = value
+    flat = P.validate(flat)
+
+    plant = Plant(PlantConfig.from_flat(flat))
+    observer = make_observer(flat)
+    controller = CascadedSMC.from_flat(flat)
+    lim_u = controller._lim_u
+    lim_r = controller._lim_r
+
+    n_steps = int(round(flat["loop.duration"] * flat["loop.rate_hz"]))
+    n = n_steps + 1
+    meas = np.empty((n, len(MEASUREMENT_LABELS)))
+    truth = np.empty((n, len(TRUTH_LABELS)))
+    est = np.empty((n, 3))
+    ctrl = np.empty((n, len(ControlOutput._fields)))
+
+    surfaces: Optional[Surfaces] = None
+    end_reason = None
+    k = 0
+    m = plant.measure()
+    while True:
+        e = observer.update(m, surfaces)
+        out = controller.compute(m, e)
+        meas[k] = m
+        truth[k] = plant.truth()
+        est[k] = e
+        ctrl[k] = out
+        if k == n_steps:
+            break
+        surfaces = Surfaces(out.S_T, out.S_u, out.S_r,
+                            abs(out.torque_u_unclipped) > lim_u,
+                            abs(out.torque_r_unclipped) > lim_r)
+        end_reason = plant.step(out.torque_u, out.torque_r)
+        k += 1
+        if end_reason:
+            # record the final state reached, then stop
+            m = plant.measure()
+            meas[k] = m
+            truth[k] = plant.truth()
+            est[k] = e
+            ctrl[k] = out
+            break
+        m = plant.measure()
+
+    rows = k + 1
+    result = SimulationResult(
+        params=dict(flat),
+        measurement={name: meas[:rows, i].copy() for i, name in enumerate(MEASUREMENT_LABELS)},
+        truth={name: truth[:rows, i].copy() for i, name in enumerate(TRUTH_LABELS)},
+        estimate={name: est[:rows, i].copy() for i, name in enumerate(ESTIMATE_LABELS)},
+        control={name: ctrl[:rows, i].copy() for i, name in enumerate(ControlOutput._fields)},
+        end_reason=end_reason,
+    )
+    result.summary = summarize(result)
+    return result
