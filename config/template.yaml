@@ -45,6 +45,8 @@
     loop.rate_hz: 1000.0
     # Length of the run. [s] Allowed: (0, 86400] s. Fixed for a run.
     loop.duration: 10.0
+    # 'lockstep': the plant advances one sample only when the torque command for the current sample has arrived (reproducible, as fast as the nodes go); 'realtime': every node runs on wall-clock time at loop.rate_hz. Allowed: one of 'lockstep', 'realtime'. Fixed for a run.
+    loop.mode: "lockstep"
     # ---- plant -----------------------------------------------------------------
     # RK4 integration substeps per control period (torques held over the period). Allowed: [1, 10000]. Fixed for a run.
     plant.substeps: 4
@@ -64,6 +66,14 @@
     plant.noise.speed_std: 0.0
     # Seed of the measurement noise generator. Allowed: [0, 2.14748e+09]. Fixed for a run.
     plant.noise.seed: 0
+    # Lockstep: publish /clock every this many samples (tools only; the loop itself is driven by the stamped messages). Allowed: [1, 1e+06]. Fixed for a run.
+    plant.clock_divider: 10
+    # Lockstep: number of subscribers of /r2r/measurement to wait for before the first sample (observer + controller; the launcher adds the recorder). Allowed: [0, 100]. Fixed for a run.
+    plant.wait_for_subscribers: 2
+    # Lockstep: re-publish the current sample when no command for it arrived within this wall-clock time (lost message or late joiner). [s] Allowed: [0.001, 3600] s.
+    plant.resend_period: 1.0
+    # Real time: a torque command older than this is stale and the drives get zero torque. [s] Allowed: (0, 3600] s.
+    plant.command_timeout: 0.05
     # ---- disturbance -----------------------------------------------------------
     # Amplitude of the external disturbance d_T = offset + amplitude sin(frequency t + phase) added to dT/dt (eq. 21) (Section 5). [N/s] Allowed: [0, 1e+06] N/s.
     disturbance.tension.amplitude: 0.9
@@ -119,6 +129,10 @@
     controller.boundary_layer.unwinder: 0.05
     # Boundary layer width of sat(S_r / phi_r). [rad/s] Allowed: (0, 1e+06] rad/s.
     controller.boundary_layer.rewinder: 0.05
+    # Use the disturbance estimates of the observer node (eqs. 60-62 / 70-72); false = plain SMC (eqs. 38-40) without an observer node. Allowed: any.
+    controller.use_observer: true
+    # Lockstep: wall-clock time to wait for the estimate of a sample before computing without compensation; real time: estimates older than this are not used. [s] Allowed: (0, 3600] s.
+    controller.observer_timeout: 0.5
     # ---- observer --------------------------------------------------------------
     # Disturbance observer: 'hgdob' (eqs. 53-56), 'fuzzy' (eqs. 73-79) or 'none' (no compensation). Allowed: one of 'hgdob', 'fuzzy', 'none'. Fixed for a run.
     observer.type: "hgdob"
@@ -152,3 +166,12 @@
     observer.fuzzy.bound_rewinder: 20.0
     # Sigma-modification leakage of the rule outputs (0 = off). [1/s] Allowed: [0, 1e+06] 1/s.
     observer.fuzzy.leakage: 0.0
+    # ---- recorder --------------------------------------------------------------
+    # Folder of the bag to write; must not exist. Empty: bags/run_<UTC time>. Allowed: any. Fixed for a run.
+    recorder.bag_path: ""
+    # rosbag2 storage plugin: 'mcap' (Jazzy's default) or 'sqlite3'. Allowed: one of 'mcap', 'sqlite3'. Fixed for a run.
+    recorder.storage: "mcap"
+    # Comma-separated topics that must have a publisher before the recorder subscribes to /r2r/measurement (and so lets a lockstep plant start): nothing of the run is missed. Empty: record whatever comes. Allowed: any. Fixed for a run.
+    recorder.wait_for_topics: "/r2r/command,/r2r/disturbance_estimate,/r2r/controller/internals,/r2r/truth"
+    # After the plant reports the end of the run, wait at most this long (wall clock) for the last messages before closing the bag. [s] Allowed: (0, 3600] s. Fixed for a run.
+    recorder.finish_timeout: 5.0

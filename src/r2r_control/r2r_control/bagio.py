@@ -833,6 +833,16 @@ class BagWriter:
             sec, nsec = _split_stamp(stamp_ns)
             self._write(conn, stamp_ns, b"\x00\x01\x00\x00" + _STAMP.pack(sec, nsec))
 
+    def write_string(self, topic: str, timestamp_ns: int, text: str) -> None:
+        """Write one ``std_msgs/msg/String`` on ``topic`` (added as non-latched if new)."""
+        ts = _typestore()
+        msg = ts.types[STRING](data=text)
+        data = bytes(ts.serialize_cdr(msg, STRING, little_endian=True))
+        with self._lock:
+            self._check_open()
+            conn = self._connection(topic, STRING)
+            self._write(conn, int(timestamp_ns), data)
+
     # -- flushing and closing ----------------------------------------------------------
     def flush(self) -> None:
         """Make everything written so far survive a kill of this process.
@@ -1664,3 +1674,28 @@ def recover_bag(path: PathLike, *, keep_original: bool = True) -> Dict[str, Any]
         "errors": errors,
         "files": sorted(new_files),
     }
+
+
+def read_strings(path: PathLike, topic: str) -> List[Tuple[int, str]]:
+    """``(log_time_ns, data)`` of every ``std_msgs/msg/String`` message on ``topic``.
+
+    Raises
+    ------
+    BagError
+        If the bag cannot be read, has no such topic, or the topic is not a String.
+    """
+    p, reader = _open_reader(path)
+    try:
+        conns = [c for c in reader.connections if c.topic == topic]
+        if not conns:
+            have = ", ".join(sorted({c.topic for c in reader.connections})) or "none"
+            raise BagError(p, f"bag has no topic {topic}; it has: {have}")
+        if any(c.msgtype != STRING for c in conns):
+            raise BagError(p, f"topic {topic} is {conns[0].msgtype}, not {STRING}")
+        out = []
+        for _conn, log_time, raw in reader.messages(connections=conns):
+            message, _end = _deserialize_tolerant(bytes(raw), STRING)
+            out.append((int(log_time), message.data))
+        return out
+    finally:
+        reader.close()

@@ -1,14 +1,15 @@
-"""Run the paper comparison (SMC-sat, HGDOB, fuzzy) and print/write its metrics.
+"""Run the paper comparison (SMC-sat, HGDOB, fuzzy), record a bag per run, print metrics.
 
 Usage::
 
-    python -m r2r_control.compare                       # in-process, paper scenario
+    python -m r2r_control.compare                        # node stack, lockstep (main job)
+    python -m r2r_control.compare --backend inprocess    # same numbers, in one process
     python -m r2r_control.compare --params-file my.yaml --output bags/my_study
     python -m r2r_control.compare --write-template config/template.yaml
 
-Each run's time series (``timeseries.npz``) and metrics (``summary.json``) go into
-``<output>/<run>/``; the comparison table goes to ``<output>/comparison.md`` and
-``<output>/comparison.json``.
+Every run leaves a rosbag2 bag ``<output>/<run>/`` (MCAP; the same topics and layouts
+for both backends); the metrics of all runs, read back from the bags, go to
+``<output>/comparison.md`` and ``<output>/comparison.json``.
 """
 
 from __future__ import annotations
@@ -58,21 +59,65 @@ def comparison_table(summaries: Dict[str, dict], baseline: str = "smc_sat") -> s
     return "\n".join(lines) + "\n"
 
 
-def run_comparison(params: dict, runs: Dict[str, Dict[str, str]], output: Optional[str],
+def _yaml_text(value) -> str:
+    """A parameter value as ``-p name:=value`` text (YAML syntax)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(_yaml_text(v) for v in value) + "]"
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def run_comparison(params: dict, runs: Dict[str, Dict[str, str]], output: str, *,
+                   backend: str = "stack", param_files: Sequence[str] = (),
+                   extra_overrides: Optional[Dict[str, object]] = None,
                    log=print) -> Dict[str, dict]:
-    """Simulate every run in process; write results under ``output`` if given."""
+    """Run every run (node stack or in process), record its bag under ``output`` and
+    return the metrics read back from the bags."""
+    from .analysis import load_run, write_result_bag
+
     summaries: Dict[str, dict] = {}
+    os.makedirs(output, exist_ok=True)
     for name, overrides in runs.items():
+        bag = os.path.join(output, name)
         t0 = time.perf_counter()
-        result = simulate({**params, **overrides})
+        if backend == "inprocess":
+            write_result_bag(simulate({**params, **(extra_overrides or {}), **overrides}), bag)
+        else:
+            from .launcher import run_stack
+
+            text = {k: _yaml_text(v) for k, v in {**(extra_overrides or {}),
+                                                   **overrides}.items()}
+            result = run_stack(param_files, bag, overrides=text, mode="lockstep",
+                               log=lambda line: log("    " + line))
+            if not result.ok:
+                raise RuntimeError(f"run {name} failed: nodes {result.failed} "
+                                   f"(logs in {result.log_dir})")
         wall = time.perf_counter() - t0
-        summaries[name] = result.summary
-        if output:
-            result.save(os.path.join(output, name))
-        log(f"  {name:11s} {wall:5.2f} s wall  tension RMS {result.summary['tension_rms']:.3e} N"
-            f"  line speed RMS {result.summary['line_speed_rms']:.3e} m/s"
-            + (f"  ENDED: {result.end_reason}" if result.end_reason else ""))
+        run = load_run(bag)
+        summaries[name] = run.summary
+        log(f"  {name:11s} {wall:5.2f} s wall  tension RMS {run.summary['tension_rms']:.3e} N"
+            f"  line speed RMS {run.summary['line_speed_rms']:.3e} m/s  bag {bag}"
+            + (f"  ENDED: {run.end_reason}" if run.end_reason else ""))
     return summaries
+
+
+def default_scenario_file() -> str:
+    """config/paper_scenario.yaml: from the source tree, else from the installed share."""
+    here = os.path.dirname(os.path.realpath(__file__))
+    for candidate in (os.path.join(here, "..", "..", "..", "config", "paper_scenario.yaml"),
+                      os.path.join("config", "paper_scenario.yaml")):
+        if os.path.isfile(candidate):
+            return os.path.normpath(candidate)
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        return os.path.join(get_package_share_directory("r2r_control"), "config",
+                            "paper_scenario.yaml")
+    except Exception:  # no ament index: the built-in defaults are the paper scenario
+        return ""
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -85,6 +130,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--with-sign", action="store_true",
                         help="also run SMC and HGDOB with sgn (chattering comparison)")
     parser.add_argument("--duration", type=float, default=None, help="override loop.duration, s")
+    parser.add_argument("--backend", choices=("stack", "inprocess"), default="stack",
+                        help="stack: the ROS 2 nodes as separate processes in lockstep "
+                             "(default); inprocess: the same core in one process")
     parser.add_argument("--write-template", metavar="FILE", default=None,
                         help="write the commented parameter template and exit")
     args = parser.parse_args(argv)
@@ -94,28 +142,27 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             fh.write(P.template_yaml())
         print(f"wrote {args.write_template}")
         return 0
+    param_files = args.params_file or [f for f in [default_scenario_file()] if f]
+    extra = {} if args.duration is None else {"loop.duration": args.duration}
     try:
-        params = (P.load_parameter_files(args.params_file) if args.params_file
-                  else P.validate(P.defaults()))
-        if args.duration is not None:
-            params = P.validate({**params, "loop.duration": args.duration})
+        params = P.validate({**P.load_parameter_files(param_files), **extra})
     except P.ParameterError as exc:
         print(f"compare: {exc}", file=sys.stderr)
         return 2
     output = args.output or os.path.join(
-        "bags", "comparison_" + _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ"))
-    if os.path.exists(os.path.join(output, "comparison.json")):
-        print(f"compare: {output} already holds a comparison; choose another --output",
-              file=sys.stderr)
+        "bags", "paper_" + _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ"))
+    if os.path.exists(output):
+        print(f"compare: {output} exists already; choose another --output (nothing was "
+              "overwritten)", file=sys.stderr)
         return 2
     runs = dict(PAPER_RUNS)
     if args.with_sign:
         runs.update(SIGN_RUNS)
-    print(f"in-process comparison: {params['loop.duration']:g} s at {params['loop.rate_hz']:g} Hz,"
-          f" {len(runs)} runs -> {output}")
-    summaries = run_comparison(params, runs, output)
+    print(f"{args.backend} comparison ({', '.join(param_files)}): {params['loop.duration']:g} s "
+          f"at {params['loop.rate_hz']:g} Hz, {len(runs)} runs -> {output}")
+    summaries = run_comparison(params, runs, output, backend=args.backend,
+                               param_files=param_files, extra_overrides=extra)
     table = comparison_table(summaries)
-    os.makedirs(output, exist_ok=True)
     with open(os.path.join(output, "comparison.md"), "w", encoding="utf-8") as fh:
         fh.write(table)
     with open(os.path.join(output, "comparison.json"), "w", encoding="utf-8") as fh:

@@ -52,7 +52,7 @@ from typing import Any, Mapping, NamedTuple, Optional, Sequence, Tuple
 import numpy as np
 
 from .model import R2RModel, R2RParameters
-from .plant import Measurement
+from .plant import Measurement, sample_period
 
 
 class DisturbanceEstimate(NamedTuple):
@@ -249,7 +249,7 @@ class FuzzyObserver:
 def make_observer(params: Mapping[str, Any], kind: Optional[str] = None):
     """Build the observer selected by ``observer.type`` (or ``kind``) from flat parameters."""
     kind = kind or params["observer.type"]
-    period = 1.0 / params["loop.rate_hz"]
+    period = sample_period(params["loop.rate_hz"])
     if kind == "none":
         return NullObserver()
     if kind == "hgdob":

@@ -212,6 +212,11 @@ LOOP_PARAMS: Tuple[ParamSpec, ...] = (
     _d("loop.rate_hz", 1000.0, "Hz", "Control (sample) rate: the plant publishes measurements "
        "and takes torque commands at this rate.", 1.0, 100000.0),
     _d("loop.duration", 10.0, "s", "Length of the run.", maximum=86400.0, positive=True),
+    ParamSpec("loop.mode", STRING, "lockstep", "-",
+              "'lockstep': the plant advances one sample only when the torque command for "
+              "the current sample has arrived (reproducible, as fast as the nodes go); "
+              "'realtime': every node runs on wall-clock time at loop.rate_hz.",
+              choices=("lockstep", "realtime")),
 )
 
 PLANT_PARAMS: Tuple[ParamSpec, ...] = (
@@ -236,6 +241,18 @@ PLANT_PARAMS: Tuple[ParamSpec, ...] = (
        "Standard deviation of white noise added to the published roll speeds.", 0.0, 1e3),
     ParamSpec("plant.noise.seed", INTEGER, 0, "", "Seed of the measurement noise generator.",
               0, 2**31 - 1),
+    ParamSpec("plant.clock_divider", INTEGER, 10, "",
+              "Lockstep: publish /clock every this many samples (tools only; the loop itself "
+              "is driven by the stamped messages).", 1, 1000000),
+    ParamSpec("plant.wait_for_subscribers", INTEGER, 2, "",
+              "Lockstep: number of subscribers of /r2r/measurement to wait for before the "
+              "first sample (observer + controller; the launcher adds the recorder).", 0, 100),
+    _d("plant.resend_period", 1.0, "s",
+       "Lockstep: re-publish the current sample when no command for it arrived within this "
+       "wall-clock time (lost message or late joiner).", 0.001, 3600.0, runtime=True),
+    _d("plant.command_timeout", 0.05, "s",
+       "Real time: a torque command older than this is stale and the drives get zero torque.",
+       0.0, 3600.0, positive=True, runtime=True),
 )
 
 
@@ -300,6 +317,13 @@ CONTROLLER_PARAMS: Tuple[ParamSpec, ...] = (
        "Boundary layer width of sat(S_u / phi_u).", 0.0, 1e6, positive=True, runtime=True),
     _d("controller.boundary_layer.rewinder", 0.05, "rad/s",
        "Boundary layer width of sat(S_r / phi_r).", 0.0, 1e6, positive=True, runtime=True),
+    ParamSpec("controller.use_observer", BOOL, True, "-",
+              "Use the disturbance estimates of the observer node (eqs. 60-62 / 70-72); "
+              "false = plain SMC (eqs. 38-40) without an observer node.", runtime=True),
+    _d("controller.observer_timeout", 0.5, "s",
+       "Lockstep: wall-clock time to wait for the estimate of a sample before computing "
+       "without compensation; real time: estimates older than this are not used.",
+       0.0, 3600.0, positive=True, runtime=True),
 )
 
 OBSERVER_PARAMS: Tuple[ParamSpec, ...] = (
@@ -343,6 +367,22 @@ OBSERVER_PARAMS: Tuple[ParamSpec, ...] = (
        "Sigma-modification leakage of the rule outputs (0 = off).", 0.0, 1e6, runtime=True),
 )
 
+RECORDER_PARAMS: Tuple[ParamSpec, ...] = (
+    ParamSpec("recorder.bag_path", STRING, "", "-",
+              "Folder of the bag to write; must not exist. Empty: bags/run_<UTC time>."),
+    ParamSpec("recorder.storage", STRING, "mcap", "-",
+              "rosbag2 storage plugin: 'mcap' (Jazzy's default) or 'sqlite3'.",
+              choices=("mcap", "sqlite3")),
+    ParamSpec("recorder.wait_for_topics", STRING,
+              "/r2r/command,/r2r/disturbance_estimate,/r2r/controller/internals,/r2r/truth", "-",
+              "Comma-separated topics that must have a publisher before the recorder subscribes "
+              "to /r2r/measurement (and so lets a lockstep plant start): nothing of the run is "
+              "missed. Empty: record whatever comes."),
+    _d("recorder.finish_timeout", 5.0, "s",
+       "After the plant reports the end of the run, wait at most this long (wall clock) for "
+       "the last messages before closing the bag.", 0.0, 3600.0, positive=True),
+)
+
 GROUPS: Dict[str, Tuple[ParamSpec, ...]] = {
     "web": WEB_PARAMS,
     "rolls": ROLL_PARAMS,
@@ -352,6 +392,7 @@ GROUPS: Dict[str, Tuple[ParamSpec, ...]] = {
     "setpoint": SETPOINT_PARAMS,
     "controller": CONTROLLER_PARAMS,
     "observer": OBSERVER_PARAMS,
+    "recorder": RECORDER_PARAMS,
 }
 
 #: Which groups each node declares.  Physical parameters are shared: the controller and
@@ -360,6 +401,8 @@ NODE_GROUPS: Dict[str, Tuple[str, ...]] = {
     "plant": ("web", "rolls", "loop", "plant", "disturbance"),
     "observer": ("web", "rolls", "loop", "observer"),
     "controller": ("web", "rolls", "loop", "setpoint", "controller"),
+    # the recorder declares everything so that the bag holds the run's full parameter set
+    "recorder": tuple(GROUPS),
 }
 
 ALL_PARAMS: Tuple[ParamSpec, ...] = tuple(p for g in GROUPS.values() for p in g)

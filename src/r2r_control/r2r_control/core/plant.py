@@ -32,6 +32,22 @@ from .model import R2RModel, R2RParameters
 from .signals import Sinusoid
 
 
+def sample_period(rate_hz: float) -> float:
+    """Sample period h, s, as a whole number of nanoseconds (stamps are exact)."""
+    return int(round(1e9 / rate_hz)) / 1e9
+
+
+def sample_time(step: int, period_ns: int) -> float:
+    """Time of sample ``step``, s: ``step * period_ns / 1e9`` (the one formula used by the
+    plant and by every node that reads a stamp, so times agree to the last bit)."""
+    return (step * period_ns) / 1e9
+
+
+def stamp_seconds(stamp_ns: int) -> float:
+    """Seconds of an integer-nanosecond stamp (same rounding as :func:`sample_time`)."""
+    return stamp_ns / 1e9
+
+
 class Measurement(NamedTuple):
     """What the plant publishes at one sample (SI units).
 
@@ -94,6 +110,11 @@ class PlantConfig:
     speed_noise_std: float = 0.0
     noise_seed: int = 0
 
+    @property
+    def period_ns(self) -> int:
+        """Sample period in integer nanoseconds: sample k is stamped k * period_ns."""
+        return int(round(self.period * 1e9))
+
     @classmethod
     def from_flat(cls, params: Mapping[str, Any]) -> "PlantConfig":
         nominal = R2RParameters.from_flat(params)
@@ -101,7 +122,7 @@ class PlantConfig:
             inertia_scale=params["plant.mismatch.inertia_scale"],
             friction_scale=params["plant.mismatch.friction_scale"],
             modulus_scale=params["plant.mismatch.modulus_scale"])
-        return cls(nominal=nominal, true=true, period=1.0 / params["loop.rate_hz"],
+        return cls(nominal=nominal, true=true, period=sample_period(params["loop.rate_hz"]),
                    substeps=int(params["plant.substeps"]),
                    initial_tension=params["plant.initial_tension"],
                    initial_line_speed=params["plant.initial_line_speed"],
@@ -142,6 +163,7 @@ class Plant:
         self._Rcu = config.true.unwinder.core_radius
         self._lim_u = config.true.unwinder.torque_limit
         self._lim_r = config.true.rewinder.torque_limit
+        self._period_ns = config.period_ns
         self.reset()
 
     # -- state -------------------------------------------------------------------------
@@ -155,6 +177,11 @@ class Plant:
         self.applied = (0.0, 0.0)
         self.ended: Optional[str] = None
         self._rng = random.Random(cfg.noise_seed)
+
+    @property
+    def t_ns(self) -> int:
+        """Current sample time in integer nanoseconds (the message stamp)."""
+        return self.step_index * self._period_ns
 
     @property
     def tension(self) -> float:
@@ -210,7 +237,7 @@ class Plant:
                  for xi, a, b, cc, d in zip(x, k1, k2, k3, k4)]
             t += h
         self.step_index += 1
-        self.t = self.step_index * self.config.period  # no drift of the sample clock
+        self.t = sample_time(self.step_index, self._period_ns)  # no drift of the sample clock
         self.state = x
         self.applied = (m_u, m_r)
         self.ended = self._check_limits()

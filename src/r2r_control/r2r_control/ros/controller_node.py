@@ -1,0 +1,178 @@
+"""``controller``: the cascaded sliding-mode controller node (owns a CascadedSMC).
+
+Subscribes ``/r2r/measurement`` and ``/r2r/disturbance_estimate``; publishes
+``/r2r/command`` (torques) and ``/r2r/controller/internals`` (sliding surfaces,
+W_ud and its derivative, W_rd, set points, unclipped torques), both stamped with the
+measurement they answer.
+
+Lockstep: the torques of sample k are computed from measurement k and estimate k
+(``controller.use_observer: true``).  If the estimate of a sample does not arrive
+within ``controller.observer_timeout`` seconds of wall time (observer dead or silent),
+the controller computes without compensation -- plain SMC, eqs. 38-40 -- says so, and
+resumes compensation as soon as estimates arrive again.  In real time the newest
+estimate is used if it is at most ``controller.observer_timeout`` older (in sample
+time) than the measurement.
+
+Run: ``ros2 run r2r_control controller --ros-args --params-file config/paper_scenario.yaml``
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import Any, Dict, Optional
+
+from rclpy.clock import Clock, ClockType
+from sensor_msgs.msg import JointState
+
+from r2r_control import topics
+from r2r_control.core.controller import CascadedSMC, SMCGains
+from r2r_control.core.observers import ZERO_ESTIMATE
+from r2r_control.core.parameters import node_table
+from r2r_control.core.signals import PiecewiseLinear
+from r2r_control.ros.messages import (BadMessage, command_msg, estimate_from_msg,
+                                      internals_msg, measurement_from_msg)
+from r2r_control.ros.node_runtime import QOS_CONTROL, StackNode, run_node
+from r2r_control.ros.param_table import ParameterGuard, declare_table
+from r2r_control.ros.status import StatusFollower
+
+
+class ControllerNode(StackNode):
+    """ROS 2 wrapper of :class:`r2r_control.core.controller.CascadedSMC`."""
+
+    def __init__(self, node_name: str = "controller"):
+        super().__init__(node_name)
+        self.specs = node_table("controller")
+        self.params: Dict[str, Any] = declare_table(self, self.specs)
+        self.guard = ParameterGuard(self, self.specs, self._on_params, self.params)
+        self.smc = CascadedSMC.from_flat(self.params)
+        self.lockstep = self.params["loop.mode"] == "lockstep"
+
+        self.pub_cmd = self.create_publisher(JointState, topics.COMMAND, QOS_CONTROL)
+        self.pub_int = self.create_publisher(JointState, topics.INTERNALS, QOS_CONTROL)
+        sub_est = self.create_subscription(JointState, topics.ESTIMATE, self._on_estimate,
+                                           QOS_CONTROL)
+        self.status = StatusFollower(self)
+        # lockstep with an observer: hear the observer before the plant can start
+        needed = [sub_est] if (self.lockstep and self.params["controller.use_observer"]) else []
+        self.when_matched(needed, lambda: self.create_subscription(
+            JointState, topics.MEASUREMENT, self._on_measurement, QOS_CONTROL))
+
+        self.bad_messages = 0
+        self.fallback_steps = 0
+        self._compensating = True
+        self._pending = None                # (stamp, Measurement, wall time received)
+        self._estimates: Dict[int, Any] = {}
+        self._latest_estimate = None        # (stamp, estimate)
+        self._last_stamp: Optional[int] = None
+        self._last_out = None               # cached (command msg, internals msg)
+        self._timer = self.create_timer(0.01, self._check_timeout,
+                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(
+            f"controller ready: switching {self.params['controller.switching']}, "
+            f"observer {'used' if self.params['controller.use_observer'] else 'not used'}, "
+            f"{self.params['loop.mode']}")
+
+    # -- parameters ---------------------------------------------------------------------
+    def _on_params(self, changed: Dict[str, Any]) -> None:
+        self.params.update(changed)
+        p = self.params
+        if any(k.startswith("controller.k_") or k.startswith("controller.boundary")
+               or k == "controller.switching" for k in changed):
+            self.smc.gains = SMCGains.from_flat(p)
+        if any(k.startswith("setpoint.tension") for k in changed):
+            self.smc.tension_ref = PiecewiseLinear(p["setpoint.tension.times"],
+                                                   p["setpoint.tension.values"])
+        if any(k.startswith("setpoint.line_speed") for k in changed):
+            self.smc.line_speed_ref = PiecewiseLinear(p["setpoint.line_speed.times"],
+                                                      p["setpoint.line_speed.values"])
+
+    def _refuse(self, what: str, exc: Exception) -> None:
+        self.bad_messages += 1
+        self.get_logger().warn(f"refused {what} #{self.bad_messages}: {exc}; keeping the last "
+                               "good state", throttle_duration_sec=1.0)
+
+    # -- inputs ---------------------------------------------------------------------------
+    def _on_measurement(self, msg: JointState) -> None:
+        try:
+            stamp, m = measurement_from_msg(msg)
+        except BadMessage as exc:
+            self._refuse("measurement", exc)
+            return
+        if stamp == self._last_stamp and self._last_out is not None:
+            for out in self._last_out:       # a re-sent sample: same answer
+                (self.pub_cmd if out.name[0] == "unwinder" else self.pub_int).publish(out)
+            return
+        if self._last_stamp is not None and stamp < self._last_stamp:
+            return
+        self._pending = (stamp, m, time.perf_counter())
+        self._try_compute()
+
+    def _on_estimate(self, msg: JointState) -> None:
+        try:
+            stamp, est = estimate_from_msg(msg)
+        except BadMessage as exc:
+            self._refuse("disturbance estimate", exc)
+            return
+        self._estimates[stamp] = est
+        self._latest_estimate = (stamp, est)
+        if not self._compensating and (self._last_stamp is None or stamp >= self._last_stamp):
+            self._compensating = True   # the observer is back: wait for it again
+            self.get_logger().info("disturbance estimates are back: compensation resumed")
+        if len(self._estimates) > 100:
+            for old in sorted(self._estimates)[:-10]:
+                del self._estimates[old]
+        self._try_compute()
+
+    # -- computing ------------------------------------------------------------------------
+    def _estimate_for(self, stamp: int):
+        """The estimate to use for the pending sample, or None to keep waiting."""
+        if not self.params["controller.use_observer"]:
+            return ZERO_ESTIMATE
+        if self.lockstep:
+            if not self._compensating:   # fallen back: do not wait for a silent observer
+                return self._estimates.get(stamp, ZERO_ESTIMATE)
+            return self._estimates.get(stamp)
+        if self._latest_estimate is not None:
+            est_stamp, est = self._latest_estimate
+            if 0 <= (stamp - est_stamp) * 1e-9 <= self.params["controller.observer_timeout"]:
+                return est
+        return ZERO_ESTIMATE
+
+    def _try_compute(self, force_without_estimate: bool = False) -> None:
+        if self._pending is None:
+            return
+        stamp, m, _ = self._pending
+        est = ZERO_ESTIMATE if force_without_estimate else self._estimate_for(stamp)
+        if est is None:
+            return
+        if est is ZERO_ESTIMATE and self.params["controller.use_observer"]:
+            self.fallback_steps += 1
+        self._pending = None
+        out = self.smc.compute(m, est)
+        cmd = command_msg(stamp, out.torque_u, out.torque_r)
+        internals = internals_msg(stamp, out)
+        self.pub_cmd.publish(cmd)
+        self.pub_int.publish(internals)
+        self._last_stamp, self._last_out = stamp, (cmd, internals)
+        self._estimates.pop(stamp, None)
+
+    def _check_timeout(self) -> None:
+        if self._pending is None or not self.lockstep:
+            return
+        waited = time.perf_counter() - self._pending[2]
+        if waited >= self.params["controller.observer_timeout"]:
+            if self._compensating:
+                self._compensating = False
+                self.get_logger().warn(
+                    f"no disturbance estimate for {waited:.3g} s: computing without "
+                    "compensation (plain SMC) until estimates return")
+            self._try_compute(force_without_estimate=True)
+
+
+def main(args=None) -> int:
+    return run_node(ControllerNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

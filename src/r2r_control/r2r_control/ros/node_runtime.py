@@ -1,0 +1,297 @@
+"""Shared runtime of the R2R nodes: ``main()`` body, QoS profiles, JointState helpers.
+
+``main()`` of every node::
+
+    def main(args=None):
+        return run_node(ControllerNode, args)
+
+    if __name__ == "__main__":
+        sys.exit(main())
+
+(console_scripts entry points exit with ``main()``'s return value.)
+
+Exit status of :func:`run_node`:
+
+* 0 -- SIGINT / SIGTERM (rclpy's signal handlers shut the context down; the executor
+  returns or raises ``KeyboardInterrupt`` / ``ExternalShutdownException``), or
+  ``node.request_shutdown(0)``;
+* 2 -- invalid parameters at start (:class:`ParameterError` from the node's constructor,
+  or an rcl argument/params-file error raised by ``rclpy.init``), message logged at FATAL;
+* 1 -- any other exception (traceback logged);
+* ``status`` -- ``node.request_shutdown(status)`` (see :class:`StackNode`).
+"""
+
+from __future__ import annotations
+
+import array
+import sys
+import time
+import traceback
+import warnings
+from typing import Any, Callable, Dict, Iterable, Mapping, Optional, Sequence, Union
+
+import rclpy
+import rclpy.logging
+from builtin_interfaces.msg import Time
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
+from sensor_msgs.msg import JointState
+
+from r2r_control.core.parameters import ParameterError
+from r2r_control.ros.param_table import report_parameter_error
+
+try:  # rclpy >= 7.1 (Jazzy): C++ events executor, much less Python overhead per callback.
+    from rclpy.experimental import EventsExecutor as _EventsExecutor
+except ImportError:  # pragma: no cover - older rclpy
+    _EventsExecutor = None
+
+__all__ = [
+    "QOS_CONTROL", "QOS_LATCHED", "StackNode", "make_executor", "run_node",
+    "make_joint_state", "stamp_to_ns", "ns_to_stamp", "labeled_vector", "read_labeled",
+    "EVENTS_EXECUTOR_AVAILABLE",
+]
+
+EVENTS_EXECUTOR_AVAILABLE = _EventsExecutor is not None
+_SPIN_SLICE = 1.0  # s, see run_node
+
+# ----------------------------------------------------------------------------------------
+# QoS
+# ----------------------------------------------------------------------------------------
+
+#: Control-loop topics (measurements, commands, estimates).  Reliable: in a lockstep loop
+#: a lost sample stalls the loop.  Volatile: a late joiner must not act on an old sample.
+#: KEEP_LAST 10: in lockstep at most one sample per topic is in flight, the extra depth
+#: only absorbs start-up bursts; a reliable KEEP_LAST writer never blocks the publisher.
+QOS_CONTROL = QoSProfile(
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+)
+
+#: Latched topics (configuration, run status, final results): the last sample is delivered
+#: to subscribers that join later.  Subscribers must use it too (transient_local).
+QOS_LATCHED = QoSProfile(
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+)
+
+
+# ----------------------------------------------------------------------------------------
+# Nodes and executors
+# ----------------------------------------------------------------------------------------
+
+class StackNode(Node):
+    """``rclpy.node.Node`` that can end its own run: ``self.request_shutdown(status)``.
+
+    :func:`run_node` spins until the context shuts down or the request arrives and then
+    exits with ``status`` (e.g. the plant after ``loop.duration``: ``request_shutdown(0)``;
+    after a web break maybe ``request_shutdown(3)``).  Safe to call from any callback;
+    only the first request counts.
+    """
+
+    @property
+    def shutdown_future(self) -> Future:
+        fut = self.__dict__.get("_r2r_shutdown_future")
+        if fut is None:
+            fut = self.__dict__["_r2r_shutdown_future"] = Future()
+        return fut
+
+    def request_shutdown(self, status: int = 0, reason: str = "") -> None:
+        fut = self.shutdown_future
+        if fut.done():
+            return
+        if reason:
+            log = self.get_logger().info if status == 0 else self.get_logger().error
+            log(f"shutting down (status {status}): {reason}")
+        fut.set_result(int(status))
+
+    def when_matched(self, subscriptions, then: Callable[[], None], settle: float = 0.25,
+                     poll: float = 0.02) -> None:
+        """Call ``then()`` once every subscription in ``subscriptions`` is matched with at
+        least one publisher, plus ``settle`` seconds (wall clock) for the publishers to
+        match back.  Nodes create their ``/r2r/measurement`` subscription in ``then`` so
+        that the plant (which waits for subscribers of that topic) starts only when the
+        node can hear everything it needs from the first sample on."""
+        from rclpy.clock import Clock, ClockType
+
+        subs = list(subscriptions)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        state = {"matched_at": None, "timer": None}
+
+        def check() -> None:
+            now = time.monotonic()
+            if state["matched_at"] is None:
+                if all(sub.get_publisher_count() > 0 for sub in subs):
+                    state["matched_at"] = now
+                return
+            if now - state["matched_at"] >= settle:
+                state["timer"].cancel()
+                then()
+
+        if not subs:
+            then()
+            return
+        state["timer"] = self.create_timer(poll, check, clock=steady)
+
+    @property
+    def shutdown_requested(self) -> bool:
+        fut = self.__dict__.get("_r2r_shutdown_future")
+        return fut is not None and fut.done()
+
+
+ExecutorChoice = Union[str, Callable[..., Any]]
+
+
+def make_executor(kind: ExecutorChoice = "events", *, context=None):
+    """``"events"`` (rclpy.experimental.EventsExecutor, falls back to single-threaded with a
+    warning when it cannot be imported), ``"single"`` (SingleThreadedExecutor), or a
+    callable ``f(context=...)`` returning an executor."""
+    if callable(kind):
+        return kind(context=context)
+    if kind == "events":
+        if _EventsExecutor is not None:
+            return _EventsExecutor(context=context)
+        warnings.warn("rclpy.experimental.EventsExecutor is not available; using "
+                      "SingleThreadedExecutor", RuntimeWarning, stacklevel=2)
+        return SingleThreadedExecutor(context=context)
+    if kind == "single":
+        return SingleThreadedExecutor(context=context)
+    raise ValueError(f"unknown executor {kind!r} (expected 'events' or 'single')")
+
+
+def _logger_name(node_class) -> str:
+    return getattr(node_class, "__name__", "r2r_control")
+
+
+def run_node(node_class: Callable[..., Node], args: Optional[Sequence[str]] = None, *,
+             executor: ExecutorChoice = "events",
+             node_kwargs: Optional[Mapping[str, Any]] = None) -> int:
+    """The standard ``main()`` body; returns the process exit status (see module doc).
+
+    ``node_class(**node_kwargs)`` is constructed after ``rclpy.init(args=args)``; it must
+    declare its parameters (``declare_table``) before creating publishers, so that a
+    :class:`ParameterError` ends the process (status 2) before it shows up in the graph.
+    """
+    log = rclpy.logging.get_logger(_logger_name(node_class))
+    try:
+        rclpy.init(args=args)
+    except (_rclpy.RCLError, _rclpy.UnknownROSArgsError, ValueError) as exc:
+        # e.g. an unparsable --params-file, a mixed-type YAML sequence, a bad --ros-args.
+        report_parameter_error(exc, _logger_name(node_class))
+        return 2
+
+    node = None
+    ex = None
+    status = 0
+    starting = True
+    try:
+        node = node_class(**dict(node_kwargs or {}))
+        starting = False
+        ex = make_executor(executor)
+        ex.add_node(node)
+        fut = getattr(node, "shutdown_future", None)
+        requested = isinstance(fut, Future)
+        if not requested:
+            fut = Future()  # a plain Node: spin until the context shuts down
+        # Spin in finite slices on purpose: rclpy 7.1.6's EventsExecutor busy-loops at
+        # 100 % CPU without running any callback (and ignores SIGINT/SIGTERM) in spin()
+        # and in spin_until_future_complete(fut) without a timeout.
+        while not fut.done() and node.context.ok():
+            ex.spin_until_future_complete(fut, timeout_sec=_SPIN_SLICE)
+        if requested and fut.done():
+            status = int(fut.result())
+    except (KeyboardInterrupt, ExternalShutdownException):
+        status = 0
+    except ParameterError as exc:
+        report_parameter_error(exc, node.get_name() if node is not None
+                               else _logger_name(node_class))
+        status = 2 if starting else 1
+    except SystemExit as exc:  # e.g. exit_on_bad_parameters inside the constructor
+        status = exc.code if isinstance(exc.code, int) else 1
+    except BaseException:
+        (node.get_logger() if node is not None else log).fatal(
+            "unhandled exception:\n" + traceback.format_exc())
+        status = 1
+    finally:
+        if ex is not None:
+            try:
+                ex.shutdown()
+            except Exception:  # pragma: no cover - context already gone
+                pass
+        if node is not None:
+            try:
+                node.destroy_node()
+            except Exception:  # pragma: no cover
+                pass
+        rclpy.try_shutdown()
+    return status
+
+
+# ----------------------------------------------------------------------------------------
+# JointState helpers
+# ----------------------------------------------------------------------------------------
+
+def ns_to_stamp(stamp_ns: int) -> Time:
+    stamp_ns = int(stamp_ns)
+    return Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+
+
+def stamp_to_ns(msg) -> int:
+    """Nanoseconds of ``msg.header.stamp`` (or of a ``builtin_interfaces/Time``)."""
+    stamp = msg.header.stamp if hasattr(msg, "header") else msg
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def _doubles(values) -> array.array:
+    """float64[] field value: array.array('d') (ints accepted, numpy via its buffer).
+
+    rosidl (Jazzy, ROS_PYTHON_CHECK_FIELDS unset) stores ``array.array('d', value)``:
+    a memcpy for an array.array('d'), an element loop for a list (~18 ns/element) and a
+    much slower loop for a numpy array (~58 ns/element); with ROS_PYTHON_CHECK_FIELDS=1
+    a list of ints is refused.  For the 3-element vectors of this stack it is < 1 us
+    either way.
+    """
+    if isinstance(values, array.array) and values.typecode == "d":
+        return values
+    if getattr(values, "dtype", None) is not None and hasattr(values, "tobytes"):
+        out = array.array("d")
+        out.frombytes(values.astype("<f8", copy=False).tobytes() if values.dtype != "<f8"
+                      else values.tobytes())
+        return out
+    return array.array("d", values)
+
+
+def make_joint_state(stamp_ns: int, names: Sequence[str], position: Iterable[float] = (),
+                     velocity: Iterable[float] = (), effort: Iterable[float] = ()
+                     ) -> JointState:
+    msg = JointState()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.name = list(names)
+    msg.position = _doubles(position)
+    msg.velocity = _doubles(velocity)
+    msg.effort = _doubles(effort)
+    return msg
+
+
+def labeled_vector(stamp_ns: int, labels: Sequence[str], values: Iterable[float]
+                   ) -> JointState:
+    """A labelled float vector carried in a JointState: ``name`` = labels, ``effort`` =
+    values, ``position``/``velocity`` empty."""
+    msg = make_joint_state(stamp_ns, labels, effort=values)
+    if len(msg.name) != len(msg.effort):
+        raise ValueError(f"{len(msg.name)} labels for {len(msg.effort)} values")
+    return msg
+
+
+def read_labeled(msg: JointState) -> Dict[str, float]:
+    """``{label: value}`` of a :func:`labeled_vector` message."""
+    if len(msg.name) != len(msg.effort):
+        raise ValueError(f"labelled vector with {len(msg.name)} names but "
+                         f"{len(msg.effort)} values")
+    return dict(zip(msg.name, msg.effort))

@@ -1,0 +1,139 @@
+"""``observer``: disturbance observer node (HGDOB, fuzzy or none, by ``observer.type``).
+
+Subscribes ``/r2r/measurement`` (and, for the fuzzy observer, the sliding surfaces in
+``/r2r/controller/internals``); publishes ``/r2r/disturbance_estimate`` stamped with
+the measurement it answers.
+
+Order within a sample (lockstep): the estimate of sample k uses measurement k (which
+carries the torques applied over k-1 -> k) and, for the fuzzy observer, the surfaces the
+controller computed at sample k-1.  The node waits until it has both, so the numbers
+equal the in-process simulation's.  A repeated measurement (the plant re-sends a sample
+whose command it did not get) is answered with the cached estimate, not re-integrated.
+In real time the latest surfaces received are used.
+
+Run: ``ros2 run r2r_control observer --ros-args --params-file config/paper_hgdob.yaml``
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any, Dict, Optional
+
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from r2r_control import topics
+from r2r_control.core.observers import FuzzyObserver, HighGainObserver, make_observer
+from r2r_control.core.parameters import node_table
+from r2r_control.ros.messages import (BadMessage, estimate_msg, measurement_from_msg,
+                                      surfaces_from_internals)
+from r2r_control.ros.node_runtime import QOS_CONTROL, QOS_LATCHED, StackNode, run_node
+from r2r_control.ros.param_table import ParameterGuard, declare_table
+from r2r_control.ros.status import StatusFollower
+
+
+class ObserverNode(StackNode):
+    """ROS 2 wrapper of a disturbance observer of :mod:`r2r_control.core.observers`."""
+
+    def __init__(self, node_name: str = "observer"):
+        super().__init__(node_name)
+        self.specs = node_table("observer")
+        self.params: Dict[str, Any] = declare_table(self, self.specs)
+        self.guard = ParameterGuard(self, self.specs, self._on_params, self.params)
+        self.observer = make_observer(self.params)
+        self.kind = self.params["observer.type"]
+        self.lockstep = self.params["loop.mode"] == "lockstep"
+        self.lim_u = self.params["unwinder.torque_limit"]
+        self.lim_r = self.params["rewinder.torque_limit"]
+
+        self.pub_est = self.create_publisher(JointState, topics.ESTIMATE, QOS_CONTROL)
+        needed = []
+        if self.kind == "fuzzy":
+            needed.append(self.create_subscription(JointState, topics.INTERNALS,
+                                                   self._on_internals, QOS_CONTROL))
+        self.status = StatusFollower(self)
+        # lockstep fuzzy: hear the controller's surfaces before the plant can start
+        self.when_matched(needed if self.lockstep else [], lambda: self.create_subscription(
+            JointState, topics.MEASUREMENT, self._on_measurement, QOS_CONTROL))
+
+        self.bad_messages = 0
+        self._pending = None          # (stamp, Measurement) waiting for its surfaces
+        self._last_stamp: Optional[int] = None
+        self._last_msg: Optional[JointState] = None
+        self._surfaces: Dict[int, Any] = {}   # stamp -> Surfaces (fuzzy)
+        self._latest_surfaces = None
+        self.get_logger().info(f"observer ready: type {self.kind}, {self.params['loop.mode']}")
+
+    def _on_params(self, changed: Dict[str, Any]) -> None:
+        self.params.update(changed)
+        p = self.params
+        if isinstance(self.observer, HighGainObserver):
+            self.observer.set_eps((p["observer.hgdob.eps_tension"],
+                                   p["observer.hgdob.eps_unwinder"],
+                                   p["observer.hgdob.eps_rewinder"]))
+        elif isinstance(self.observer, FuzzyObserver):
+            f = "observer.fuzzy."
+            self.observer.set_adaptation(
+                (p[f + "sigma_tension"], p[f + "sigma_unwinder"], p[f + "sigma_rewinder"]),
+                (p[f + "bound_tension"], p[f + "bound_unwinder"], p[f + "bound_rewinder"]),
+                p[f + "leakage"])
+
+    def _refuse(self, what: str, exc: Exception) -> None:
+        self.bad_messages += 1
+        self.get_logger().warn(f"refused {what} #{self.bad_messages}: {exc}; keeping the last "
+                               "good state", throttle_duration_sec=1.0)
+
+    def _on_measurement(self, msg: JointState) -> None:
+        try:
+            stamp, m = measurement_from_msg(msg)
+        except BadMessage as exc:
+            self._refuse("measurement", exc)
+            return
+        if stamp == self._last_stamp and self._last_msg is not None:
+            self.pub_est.publish(self._last_msg)   # re-sent sample: same answer
+            return
+        if self._last_stamp is not None and stamp < self._last_stamp:
+            return  # an old sample arriving late
+        self._pending = (stamp, m)
+        self._try_process()
+
+    def _on_internals(self, msg: JointState) -> None:
+        try:
+            stamp, surfaces = surfaces_from_internals(msg, self.lim_u, self.lim_r)
+        except BadMessage as exc:
+            self._refuse("controller internals", exc)
+            return
+        self._surfaces[stamp] = surfaces
+        self._latest_surfaces = surfaces
+        if len(self._surfaces) > 100:
+            for old in sorted(self._surfaces)[:-10]:
+                del self._surfaces[old]
+        self._try_process()
+
+    def _try_process(self) -> None:
+        if self._pending is None:
+            return
+        stamp, m = self._pending
+        surfaces = None
+        if self.kind == "fuzzy":
+            if self._last_stamp is None:
+                surfaces = None                     # first sample: nothing before it
+            elif self.lockstep:
+                surfaces = self._surfaces.get(self._last_stamp)
+                if surfaces is None:
+                    return                          # wait for the surfaces of sample k-1
+            else:
+                surfaces = self._latest_surfaces
+        self._pending = None
+        est = self.observer.update(m, surfaces)
+        out = estimate_msg(stamp, est)
+        self.pub_est.publish(out)
+        self._last_stamp, self._last_msg = stamp, out
+
+
+def main(args=None) -> int:
+    return run_node(ObserverNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,240 @@
+"""``plant``: the R2R simulator node (owns a :class:`r2r_control.core.plant.Plant`).
+
+Publishes ``/r2r/measurement`` and ``/r2r/truth`` at every sample, ``/r2r/status``
+(latched) and, in lockstep mode, ``/clock`` every ``plant.clock_divider`` samples;
+applies the torques of ``/r2r/command`` (held between commands).
+
+Lockstep (``loop.mode: lockstep``): sample k+1 is computed only when the command
+stamped t_k has arrived, so a run is reproducible and goes as fast as the nodes do.
+Real time (``loop.mode: realtime``): a wall-clock timer at ``loop.rate_hz`` advances
+the plant with the latest command; a command older than ``plant.command_timeout`` is
+stale and the drives get zero torque.
+
+Run: ``ros2 run r2r_control plant --ros-args --params-file config/paper_scenario.yaml``
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from typing import Any, Dict, List, Optional
+
+from rclpy.clock import Clock, ClockType
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from r2r_control import topics
+from r2r_control.core.parameters import node_table
+from r2r_control.core.plant import Plant, PlantConfig
+from r2r_control.core.signals import Sinusoid
+from r2r_control.ros.messages import (BadMessage, command_from_msg, measurement_msg,
+                                      truth_msg)
+from r2r_control.ros.node_runtime import (QOS_CONTROL, QOS_LATCHED, StackNode, ns_to_stamp,
+                                          run_node)
+from r2r_control.ros.param_table import ParameterGuard, declare_table
+
+
+def percentile(values: List[float], q: float) -> float:
+    """q-th percentile (0..100) of a list, nan if empty."""
+    if not values:
+        return float("nan")
+    s = sorted(values)
+    i = min(len(s) - 1, max(0, int(round(q / 100.0 * (len(s) - 1)))))
+    return s[i]
+
+
+class PlantNode(StackNode):
+    """ROS 2 wrapper of the plant simulator."""
+
+    def __init__(self, node_name: str = "plant"):
+        super().__init__(node_name)
+        self.specs = node_table("plant")
+        self.params: Dict[str, Any] = declare_table(self, self.specs)
+        self.guard = ParameterGuard(self, self.specs, self._on_params, self.params)
+        p = self.params
+        self.plant = Plant(PlantConfig.from_flat(p))
+        self.mode = p["loop.mode"]
+        self.n_steps = int(round(p["loop.duration"] * p["loop.rate_hz"]))
+        self.period = self.plant.config.period
+        self.steady = Clock(clock_type=ClockType.STEADY_TIME)
+
+        self.pub_meas = self.create_publisher(JointState, topics.MEASUREMENT, QOS_CONTROL)
+        self.pub_truth = self.create_publisher(JointState, topics.TRUTH, QOS_CONTROL)
+        self.pub_status = self.create_publisher(String, topics.STATUS, QOS_LATCHED)
+        self.pub_clock = (self.create_publisher(ClockMsg, topics.CLOCK, QOS_CONTROL)
+                          if self.mode == "lockstep" else None)
+        self.create_subscription(JointState, topics.COMMAND, self._on_command, QOS_CONTROL)
+
+        self.state = "waiting"
+        self.bad_commands = 0
+        self.ignored_commands = 0
+        self.resends = 0
+        self.late_commands = 0
+        self.stale_steps = 0
+        self._command = (0.0, 0.0)
+        self._command_stamp: Optional[int] = None
+        self._command_wall: Optional[float] = None
+        self._published_wall = 0.0
+        self._latencies: List[float] = []
+        self._progress_wall = 0.0
+        self._start_wall = 0.0
+        self._end_reason: Optional[str] = None
+        self._publish_status()
+        self.get_logger().info(
+            f"plant ready: {self.mode} at {p['loop.rate_hz']:g} Hz for {p['loop.duration']:g} s "
+            f"({self.n_steps} steps); waiting for {p['plant.wait_for_subscribers']} "
+            f"subscriber(s) of {topics.MEASUREMENT}")
+        self._start_timer = self.create_timer(0.02, self._try_start, clock=self.steady)
+        self._watch_timer = None
+        self._tick_timer = None
+
+    # -- parameters ---------------------------------------------------------------------
+    def _on_params(self, changed: Dict[str, Any]) -> None:
+        self.params.update(changed)
+        cfg = self.plant.config
+        for ch, attr in (("tension", "d_T"), ("unwinder", "d_u"), ("rewinder", "d_r")):
+            if any(k.startswith(f"disturbance.{ch}.") for k in changed):
+                setattr(cfg, attr, Sinusoid.from_flat(self.params, ch))
+
+    # -- start ------------------------------------------------------------------------------
+    def _try_start(self) -> None:
+        need = self.params["plant.wait_for_subscribers"]
+        if self.pub_meas.get_subscription_count() < need:
+            return
+        if need > 0 and self.count_publishers(topics.COMMAND) < 1:
+            return
+        self._start_timer.cancel()
+        self.state = "running"
+        self._start_wall = time.perf_counter()
+        self._publish_sample()
+        self._publish_status()
+        if self.mode == "lockstep":
+            self._watch_timer = self.create_timer(self.params["plant.resend_period"],
+                                                  self._watchdog, clock=self.steady)
+        else:
+            self._tick_timer = self.create_timer(self.period, self._tick, clock=self.steady)
+
+    # -- publishing ---------------------------------------------------------------------------
+    def _publish_sample(self) -> None:
+        stamp = self.plant.t_ns
+        self.pub_meas.publish(measurement_msg(self.plant.measure(), stamp))
+        self.pub_truth.publish(truth_msg(stamp, self.plant.truth()))
+        k = self.plant.step_index
+        if self.pub_clock is not None and k % self.params["plant.clock_divider"] == 0:
+            self.pub_clock.publish(ClockMsg(clock=ns_to_stamp(stamp)))
+        self._published_wall = time.perf_counter()
+        self._progress_wall = self._published_wall
+
+    def _publish_status(self) -> None:
+        k = self.plant.step_index
+        status = {"state": self.state, "step": k, "t": self.plant.t, "samples": k + 1,
+                  "reason": self._end_reason or "", "mode": self.mode,
+                  "bad_commands": self.bad_commands, "resends": self.resends}
+        if self.mode == "realtime" and self.state in ("finished", "ended"):
+            status.update(self.realtime_report())
+        self.pub_status.publish(String(data=json.dumps(status)))
+
+    def realtime_report(self) -> Dict[str, Any]:
+        """Achieved rate, late-command fraction and state-to-command latency (real time)."""
+        wall = time.perf_counter() - self._start_wall
+        steps = max(self.plant.step_index, 1)
+        return {"achieved_rate_hz": steps / wall if wall > 0 else float("nan"),
+                "late_fraction": self.late_commands / steps,
+                "stale_steps": self.stale_steps,
+                "latency_p50_ms": 1e3 * percentile(self._latencies, 50),
+                "latency_p99_ms": 1e3 * percentile(self._latencies, 99)}
+
+    # -- commands ------------------------------------------------------------------------------
+    def _on_command(self, msg: JointState) -> None:
+        try:
+            stamp, m_u, m_r = command_from_msg(msg)
+        except BadMessage as exc:
+            self.bad_commands += 1
+            self.get_logger().warn(f"refused command #{self.bad_commands}: {exc}; keeping the "
+                                   "last good torques", throttle_duration_sec=1.0)
+            return
+        if self.state != "running":
+            return
+        now = time.perf_counter()
+        if self.mode == "realtime":
+            if stamp == self.plant.t_ns:
+                self._latencies.append(now - self._published_wall)
+            self._command, self._command_stamp, self._command_wall = (m_u, m_r), stamp, now
+            return
+        if stamp != self.plant.t_ns:
+            self.ignored_commands += 1  # a duplicate or an answer to a re-sent sample
+            return
+        if self.plant.step_index >= self.n_steps:
+            self._finish("finished", None)
+            return
+        reason = self.plant.step(m_u, m_r)
+        self._publish_sample()
+        if reason:
+            self._finish("ended", reason)
+
+    # -- real time -------------------------------------------------------------------------------
+    def _tick(self) -> None:
+        if self.state != "running":
+            return
+        if self._command_stamp != self.plant.t_ns:
+            self.late_commands += 1
+        fresh = (self._command_wall is not None
+                 and time.perf_counter() - self._command_wall <= self.params["plant.command_timeout"])
+        if fresh:
+            m_u, m_r = self._command
+        else:
+            m_u = m_r = 0.0
+            self.stale_steps += 1
+            if self.plant.step_index > 0:
+                self.get_logger().warn("no fresh torque command: drives at zero torque",
+                                       throttle_duration_sec=1.0)
+        if self.plant.step_index >= self.n_steps:
+            self._finish("finished", None)
+            return
+        reason = self.plant.step(m_u, m_r)
+        self._publish_sample()
+        if reason:
+            self._finish("ended", reason)
+
+    # -- lockstep watchdog -----------------------------------------------------------------------
+    def _watchdog(self) -> None:
+        if self.state != "running":
+            return
+        if time.perf_counter() - self._progress_wall >= self.params["plant.resend_period"]:
+            self.resends += 1
+            self.get_logger().warn(f"no command for sample {self.plant.step_index} "
+                                   f"(t = {self.plant.t:.6g} s): re-publishing it",
+                                   throttle_duration_sec=5.0)
+            self._publish_sample()
+
+    # -- end ------------------------------------------------------------------------------------
+    def _finish(self, state: str, reason: Optional[str]) -> None:
+        if self.state in ("finished", "ended"):
+            return
+        self.state = state
+        self._end_reason = reason
+        for timer in (self._watch_timer, self._tick_timer):
+            if timer is not None:
+                timer.cancel()
+        self._publish_status()
+        log = self.get_logger().info if state == "finished" else self.get_logger().error
+        text = (f"run {state} after {self.plant.step_index} steps (t = {self.plant.t:.6g} s)"
+                + (f": {reason}" if reason else ""))
+        if self.mode == "realtime":
+            r = self.realtime_report()
+            text += (f"; achieved {r['achieved_rate_hz']:.1f} Hz, late commands "
+                     f"{100 * r['late_fraction']:.2f} %, latency p50 {r['latency_p50_ms']:.3f} ms"
+                     f" p99 {r['latency_p99_ms']:.3f} ms")
+        log(text)
+        # give the last messages time to leave before the process ends
+        self._grace = self.create_timer(0.5, lambda: self.request_shutdown(0), clock=self.steady)
+
+
+def main(args=None) -> int:
+    return run_node(PlantNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,75 @@
+"""Topic names, message types and field layouts of the stack (no ROS import).
+
+Every signal topic is a ``sensor_msgs/msg/JointState`` whose ``header.stamp`` is the
+sample time t_k = k / loop.rate_hz (integer nanoseconds, see
+``core.plant.sample_time``).  The same layout is written by the ROS nodes and by the
+in-process simulation, so every analysis tool reads both kinds of bag.
+
+``/r2r/measurement`` (plant -> observer, controller)
+    name     = ["unwinder", "rewinder", "web"]
+    position = [theta_u rad, theta_r rad, web length wound on the rewinder m]
+    velocity = [omega_u rad/s, omega_r rad/s, line speed v_r m/s]
+    effort   = [M_u N m, M_r N m (torques applied over the interval ending at the stamp),
+                T N (web tension)]
+``/r2r/command`` (controller -> plant)
+    name = ["unwinder", "rewinder"], effort = [M_u, M_r] N m; the stamp is that of the
+    measurement the command answers.
+Labelled vectors (``name`` = labels, ``effort`` = values, ``position``/``velocity``
+empty): ``/r2r/disturbance_estimate`` (observer), ``/r2r/controller/internals``
+(controller), ``/r2r/truth`` (plant, ground truth for analysis only).
+``/r2r/status`` (plant, std_msgs/String, latched): JSON ``{"state", "step", "t",
+"samples", "reason"}``; state is ``waiting``, ``running``, ``finished`` or ``ended``.
+``/clock`` (plant, rosgraph_msgs/Clock): sim time in lockstep mode.
+"""
+
+from __future__ import annotations
+
+from .core.controller import INTERNAL_LABELS
+from .core.observers import ESTIMATE_LABELS
+from .core.plant import Truth
+
+MEASUREMENT = "/r2r/measurement"
+COMMAND = "/r2r/command"
+ESTIMATE = "/r2r/disturbance_estimate"
+INTERNALS = "/r2r/controller/internals"
+TRUTH = "/r2r/truth"
+STATUS = "/r2r/status"
+CLOCK = "/clock"
+RUN_PARAMETERS = "/r2r/run_parameters"
+PARAMETER_EVENTS = "/parameter_events"
+
+JOINT_STATE = "sensor_msgs/msg/JointState"
+STRING = "std_msgs/msg/String"
+CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
+PARAMETER_EVENT_TYPE = "rcl_interfaces/msg/ParameterEvent"
+
+MEASUREMENT_NAMES = ("unwinder", "rewinder", "web")
+COMMAND_NAMES = ("unwinder", "rewinder")
+TRUTH_LABELS = tuple(f for f in Truth._fields if f != "t")
+
+#: topic -> (message type, labels of a labelled vector or the JointState names)
+SIGNAL_TOPICS = {
+    MEASUREMENT: (JOINT_STATE, MEASUREMENT_NAMES),
+    COMMAND: (JOINT_STATE, COMMAND_NAMES),
+    ESTIMATE: (JOINT_STATE, ESTIMATE_LABELS),
+    INTERNALS: (JOINT_STATE, INTERNAL_LABELS),
+    TRUTH: (JOINT_STATE, TRUTH_LABELS),
+}
+
+#: Every topic a run records, with its type.
+RECORDED_TOPICS = {
+    **{topic: spec[0] for topic, spec in SIGNAL_TOPICS.items()},
+    STATUS: STRING,
+    CLOCK: CLOCK_TYPE,
+    PARAMETER_EVENTS: PARAMETER_EVENT_TYPE,
+}
+
+#: Topics published with the latched QoS (reliable, transient_local, depth 1).
+LATCHED_TOPICS = (STATUS, RUN_PARAMETERS)
+
+
+def measurement_fields(m):
+    """(position, velocity, effort) of ``/r2r/measurement`` for a core Measurement."""
+    return ((m.theta_u, m.theta_r, m.web_length),
+            (m.omega_u, m.omega_r, m.line_speed),
+            (m.torque_u, m.torque_r, m.tension))
