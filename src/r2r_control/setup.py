@@ -48,6 +48,7 @@ setup(
             'controller = r2r_control.ros.controller_node:main',
             'recorder = r2r_control.ros.recorder_node:main',
             'compare = r2r_control.compare:main',
+            'run_stack = r2r_control.launcher:main',
         ],
     },
 )

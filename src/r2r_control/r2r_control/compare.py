@@ -135,8 +135,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                              "(default); inprocess: the same core in one process")
     parser.add_argument("--write-template", metavar="FILE", default=None,
                         help="write the commented parameter template and exit")
+    parser.add_argument("--write-parameter-docs", metavar="FILE", default=None,
+                        help="write the Markdown parameter reference and exit")
     args = parser.parse_args(argv)
 
+    if args.write_parameter_docs:
+        with open(args.write_parameter_docs, "w", encoding="utf-8") as fh:
+            fh.write(P.parameters_markdown())
+        print(f"wrote {args.write_parameter_docs}")
+        return 0
     if args.write_template:
         with open(args.write_template, "w", encoding="utf-8") as fh:
             fh.write(P.template_yaml())

@@ -612,3 +612,29 @@ def template_yaml() -> str:
             lines.append(f"    # {p.description}{unit} Allowed: {p.range_text()}.{rt}")
             lines.append(f"    {p.name}: {_yaml_value(p, p.default)}")
     return "\n".join(lines) + "\n"
+
+
+def parameters_markdown() -> str:
+    """Markdown reference of every parameter, one table per group, with the nodes that
+    declare it (``docs/parameters.md`` is this text; a test checks it is up to date)."""
+    users = {g: [n for n, groups in NODE_GROUPS.items() if g in groups and n != "recorder"]
+             for g in GROUPS}
+    lines = ["# Parameters", "",
+             "Generated from `r2r_control/core/parameters.py` by "
+             "`python -m r2r_control.compare --write-parameter-docs docs/parameters.md`.",
+             "Every node declares its table with these descriptors (type, unit, range); the "
+             "recorder declares all of them so that a bag holds the run's full parameter set.",
+             "*run time*: may be changed with `ros2 param set` while the node runs (takes "
+             "effect at the next sample); other parameters are fixed for a run.", ""]
+    for group, specs in GROUPS.items():
+        nodes = ", ".join(users[group]) or "recorder"
+        lines += [f"## {group} (declared by: {nodes})", "",
+                  "| name | type | default | unit | allowed | run time | description |",
+                  "|---|---|---|---|---|---|---|"]
+        for p in specs:
+            default = _yaml_value(p, p.default)
+            desc = p.description.replace("|", "\\|")
+            lines.append(f"| `{p.name}` | {p.type} | `{default}` | {p.unit} | "
+                         f"{p.range_text()} | {'yes' if p.runtime else 'no'} | {desc} |")
+        lines.append("")
+    return "\n".join(lines)
