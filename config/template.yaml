@@ -66,6 +66,10 @@
     plant.noise.speed_std: 0.0
     # Seed of the measurement noise generator. Allowed: [0, 2.14748e+09]. Fixed for a run.
     plant.noise.seed: 0
+    # Commanded web break at this time (fault injection); negative = never. [s] Allowed: [-1, 1e+06] s. Fixed for a run.
+    plant.break_time: -1.0
+    # Real time, fault injection: fraction of measurement samples not published (seeded by plant.noise.seed). In lockstep a lost sample is re-sent (plant.resend_period). Allowed: [0, 0.9].
+    plant.drop_fraction: 0.0
     # Lockstep: publish /clock every this many samples (tools only; the loop itself is driven by the stamped messages). Allowed: [1, 1e+06]. Fixed for a run.
     plant.clock_divider: 10
     # Lockstep: number of subscribers of /r2r/measurement to wait for before the first sample (observer + controller; the launcher adds the recorder). Allowed: [0, 100]. Fixed for a run.
@@ -166,6 +170,19 @@
     observer.fuzzy.bound_rewinder: 20.0
     # Sigma-modification leakage of the rule outputs (0 = off). [1/s] Allowed: [0, 1e+06] 1/s.
     observer.fuzzy.leakage: 0.0
+    # ---- safety ----------------------------------------------------------------
+    # Once the web has carried more than this, a measured tension below it for safety.slack_time means a slack or broken web: the controller goes to its safe action (torques ramped to zero) and stays there. [N] Allowed: [0, 1e+06] N.
+    safety.slack_tension: 2.0
+    # How long the tension must stay below safety.slack_tension before the safe action. [s] Allowed: [0, 3600] s.
+    safety.slack_time: 0.02
+    # Safe action: rate at which the commanded torques are ramped to zero. [N m/s] Allowed: (0, 1e+06] N m/s.
+    safety.torque_ramp: 50.0
+    # A measured roll speed beyond this is physically impossible: the message is refused. [rad/s] Allowed: (0, 1e+06] rad/s.
+    safety.max_roll_speed: 500.0
+    # A measured tension below this is impossible (beyond load-cell noise): refused. [N] Allowed: [-1e+06, 0] N.
+    safety.min_tension: -5.0
+    # Real time: with no measurement for this long (wall clock) the controller commands its safe action and says so; it resumes when measurements return. [s] Allowed: (0, 3600] s.
+    safety.measurement_timeout: 0.1
     # ---- recorder --------------------------------------------------------------
     # Folder of the bag to write; must not exist. Empty: bags/run_<UTC time>. Allowed: any. Fixed for a run.
     recorder.bag_path: ""

@@ -538,23 +538,46 @@ def test_unwinder_reaching_core_ends_run():
     assert r.truth["r_u"][-1] <= 0.04 < r.truth["r_u"][-2]
 
 
-def test_web_break_ends_run():
+def test_web_break_is_detected_and_the_controller_ramps_down():
+    """Tension above the break tension breaks the web: from then on the plant carries no
+    tension, the run goes on, and the controller's supervisor goes to its safe action
+    (torques ramped to zero at safety.torque_ramp) after safety.slack_time."""
     r = simulate(observer__type="hgdob", controller__switching="saturation",
                  web__break_tension=45.0, loop__duration=2.0)
-    assert r.end_reason is not None and "broke" in r.end_reason
-    assert r.truth["tension"][-1] > 45.0
-    assert np.all(r.truth["tension"][:-1] <= 45.0)
-    assert r.t[-1] < 1.0
+    assert r.end_reason is None                      # a break does not end the run
+    broken = r.truth["broken"] > 0
+    k_break = int(np.argmax(broken))
+    assert 0 < k_break and np.all(broken[k_break:]) and not np.any(broken[:k_break])
+    assert np.all(r.truth["tension"][k_break:] == 0.0)
+    assert np.all(r.truth["tension"][:k_break] <= 45.0)
+    safe = r.control["safe_mode"] > 0
+    k_safe = int(np.argmax(safe))
+    # slack_time 0.02 s at 1 kHz: 20 samples after the first zero reading
+    assert k_safe - k_break == 20
+    assert np.all(safe[k_safe:])
+    # torques fall by exactly torque_ramp * h per sample until they reach zero
+    m_u = r.control["torque_u"][k_safe - 1:]
+    steps = -np.diff(np.abs(m_u))
+    nonzero = np.abs(m_u[1:]) > 0
+    assert np.allclose(steps[nonzero], 50.0 * 1e-3)
+    assert r.control["torque_u"][-1] == 0.0 and r.control["torque_r"][-1] == 0.0
+
+
+def test_commanded_break_time():
+    r = simulate(observer__type="none", loop__duration=1.0, plant__break_time=0.5)
+    broken = r.truth["broken"] > 0
+    assert r.t[int(np.argmax(broken))] == pytest.approx(0.5, abs=1.5e-3)
+    assert r.control["safe_mode"][-1] == 1.0
 
 
 def test_step_after_end_does_nothing():
-    plant = Plant(PlantConfig.from_flat(quiet_flat(**{"web.break_tension": 40.5})))
+    plant = Plant(PlantConfig.from_flat(quiet_flat(**{"unwinder.initial_radius": 0.04001})))
     reason = None
-    for _ in range(2000):
-        reason = plant.step(10.0, 5.0)      # unwinder braked, rewinder pulled
+    for _ in range(20000):
+        reason = plant.step(0.0, 0.0)
         if reason:
             break
-    assert reason and "broke" in reason
+    assert reason and "core" in reason
     state = list(plant.state)
     assert plant.step(10.0, 5.0) == reason
     assert plant.state == state

@@ -42,7 +42,8 @@ from typing import Any, Mapping, NamedTuple, Optional
 
 from .model import R2RModel, R2RParameters
 from .observers import DisturbanceEstimate, ZERO_ESTIMATE
-from .plant import Measurement
+from .plant import Measurement, sample_period
+from .safety import SafetyLimits, SafetySupervisor
 from .signals import PiecewiseLinear
 
 SIGN = "sign"
@@ -105,10 +106,11 @@ class ControlOutput(NamedTuple):
     line_speed_ref: float
     torque_u_unclipped: float
     torque_r_unclipped: float
+    safe_mode: float = 0.0
 
 
-INTERNAL_LABELS = ("S_T", "S_u", "S_r", "W_ud", "dW_ud", "W_rd", "dW_rd", "tension_ref",
-                   "line_speed_ref", "torque_u_unclipped", "torque_r_unclipped")
+#: Labels of ``/r2r/controller/internals`` (every ControlOutput field after the torques).
+INTERNAL_LABELS = ControlOutput._fields[3:]
 
 
 def sign(s: float) -> float:
@@ -135,11 +137,17 @@ class CascadedSMC:
         Tension set point T_d(t), N.
     line_speed_ref : PiecewiseLinear
         Rewinder surface speed set point v_ref(t), m/s; W_rd = v_ref / r_r.
+    safety : SafetySupervisor, optional
+        Slack/broken-web detection; while it is in its safe action the torques are ramped
+        to zero instead of the SMC law (``safe_mode`` = 1 in the output).
     """
 
     def __init__(self, nominal: R2RParameters, gains: SMCGains,
-                 tension_ref: PiecewiseLinear, line_speed_ref: PiecewiseLinear):
+                 tension_ref: PiecewiseLinear, line_speed_ref: PiecewiseLinear,
+                 safety: Optional[SafetySupervisor] = None):
         self.model = R2RModel(nominal)
+        self.safety = safety
+        self._last_torques = (0.0, 0.0)
         self.gains = gains
         self.tension_ref = tension_ref
         self.line_speed_ref = line_speed_ref
@@ -148,11 +156,15 @@ class CascadedSMC:
 
     @classmethod
     def from_flat(cls, params: Mapping[str, Any]) -> "CascadedSMC":
+        safety = None
+        if "safety.slack_tension" in params:
+            safety = SafetySupervisor(SafetyLimits.from_flat(params),
+                                      sample_period(params["loop.rate_hz"]))
         return cls(R2RParameters.from_flat(params), SMCGains.from_flat(params),
                    PiecewiseLinear(params["setpoint.tension.times"],
                                    params["setpoint.tension.values"]),
                    PiecewiseLinear(params["setpoint.line_speed.times"],
-                                   params["setpoint.line_speed.values"]))
+                                   params["setpoint.line_speed.values"]), safety)
 
     def _switch(self, s: float, phi: float) -> float:
         return sign(s) if self.gains.switching == SIGN else saturation(s, phi)
@@ -208,7 +220,14 @@ class CascadedSMC:
                    - g.k_u2 * S_u) / g_u
         M_u = min(max(M_u_raw, -self._lim_u), self._lim_u)
 
+        safe = 0.0
+        if self.safety is not None:
+            self.safety.observe(m.t, T)
+            if self.safety.safe:
+                M_u, M_r = self.safety.ramp(self._last_torques)
+                safe = 1.0
         if not (math.isfinite(M_u) and math.isfinite(M_r)):
             raise FloatingPointError(f"controller produced a non-finite torque at t = {m.t}")
+        self._last_torques = (M_u, M_r)
         return ControlOutput(m.t, M_u, M_r, S_T, S_u, S_r, W_ud, dW_ud, W_rd, dW_rd,
-                             T_ref, v_ref, M_u_raw, M_r_raw)
+                             T_ref, v_ref, M_u_raw, M_r_raw, safe)

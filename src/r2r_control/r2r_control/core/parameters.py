@@ -241,6 +241,12 @@ PLANT_PARAMS: Tuple[ParamSpec, ...] = (
        "Standard deviation of white noise added to the published roll speeds.", 0.0, 1e3),
     ParamSpec("plant.noise.seed", INTEGER, 0, "", "Seed of the measurement noise generator.",
               0, 2**31 - 1),
+    _d("plant.break_time", -1.0, "s",
+       "Commanded web break at this time (fault injection); negative = never.", -1.0, 1e6),
+    _d("plant.drop_fraction", 0.0, "",
+       "Real time, fault injection: fraction of measurement samples not published (seeded by "
+       "plant.noise.seed). In lockstep a lost sample is re-sent (plant.resend_period).",
+       0.0, 0.9, runtime=True),
     ParamSpec("plant.clock_divider", INTEGER, 10, "",
               "Lockstep: publish /clock every this many samples (tools only; the loop itself "
               "is driven by the stamped messages).", 1, 1000000),
@@ -367,6 +373,28 @@ OBSERVER_PARAMS: Tuple[ParamSpec, ...] = (
        "Sigma-modification leakage of the rule outputs (0 = off).", 0.0, 1e6, runtime=True),
 )
 
+SAFETY_PARAMS: Tuple[ParamSpec, ...] = (
+    _d("safety.slack_tension", 2.0, "N",
+       "Once the web has carried more than this, a measured tension below it for "
+       "safety.slack_time means a slack or broken web: the controller goes to its safe "
+       "action (torques ramped to zero) and stays there.", 0.0, 1e6, runtime=True),
+    _d("safety.slack_time", 0.02, "s", "How long the tension must stay below "
+       "safety.slack_tension before the safe action.", 0.0, 3600.0, runtime=True),
+    _d("safety.torque_ramp", 50.0, "N m/s",
+       "Safe action: rate at which the commanded torques are ramped to zero.", 0.0, 1e6,
+       positive=True, runtime=True),
+    _d("safety.max_roll_speed", 500.0, "rad/s",
+       "A measured roll speed beyond this is physically impossible: the message is refused.",
+       0.0, 1e6, positive=True, runtime=True),
+    _d("safety.min_tension", -5.0, "N",
+       "A measured tension below this is impossible (beyond load-cell noise): refused.",
+       -1e6, 0.0, runtime=True),
+    _d("safety.measurement_timeout", 0.1, "s",
+       "Real time: with no measurement for this long (wall clock) the controller commands its "
+       "safe action and says so; it resumes when measurements return.", 0.0, 3600.0,
+       positive=True, runtime=True),
+)
+
 RECORDER_PARAMS: Tuple[ParamSpec, ...] = (
     ParamSpec("recorder.bag_path", STRING, "", "-",
               "Folder of the bag to write; must not exist. Empty: bags/run_<UTC time>."),
@@ -392,6 +420,7 @@ GROUPS: Dict[str, Tuple[ParamSpec, ...]] = {
     "setpoint": SETPOINT_PARAMS,
     "controller": CONTROLLER_PARAMS,
     "observer": OBSERVER_PARAMS,
+    "safety": SAFETY_PARAMS,
     "recorder": RECORDER_PARAMS,
 }
 
@@ -399,8 +428,8 @@ GROUPS: Dict[str, Tuple[ParamSpec, ...]] = {
 #: the observer use them as the nominal model, the plant scales them by plant.mismatch.*.
 NODE_GROUPS: Dict[str, Tuple[str, ...]] = {
     "plant": ("web", "rolls", "loop", "plant", "disturbance"),
-    "observer": ("web", "rolls", "loop", "observer"),
-    "controller": ("web", "rolls", "loop", "setpoint", "controller"),
+    "observer": ("web", "rolls", "loop", "observer", "safety"),
+    "controller": ("web", "rolls", "loop", "setpoint", "controller", "safety"),
     # the recorder declares everything so that the bag holds the run's full parameter set
     "recorder": tuple(GROUPS),
 }

@@ -11,8 +11,13 @@ Physics kept, not ignored:
   tension units (slack = -z L / (E S)): the web must first be taken up again
   before it carries tension.
 * **Drive limits.**  Commanded torques are clipped to +-torque_limit.
-* **Core and break.**  The run ends with a reason when the unwinder reaches its
-  core (``"unwinder reached its core"``) or the tension exceeds the break tension.
+* **Core.**  The run ends with a reason when the unwinder reaches its core
+  (``"unwinder reached its core"``) or the state stops being finite.
+* **Web break.**  When the tension exceeds ``web.break_tension``, or at the commanded
+  ``plant.break_time``, the web breaks: from then on the span carries no tension
+  (T = 0) and the rolls only feel their drives and friction.  The run goes on, so that
+  the controller's reaction (its safe action) can be seen; :attr:`Plant.events` and
+  :attr:`Plant.web_state` say when and why.
 * **Disturbances.**  The Section 5 external disturbances d_T, d_u, d_r are added to
   dT/dt, d omega_u/dt and d omega_r/dt (eqs. 21-23).
 
@@ -91,6 +96,7 @@ class Truth(NamedTuple):
     ext_u: float
     ext_r: float
     slack: float
+    broken: float
 
 
 @dataclass
@@ -109,6 +115,7 @@ class PlantConfig:
     tension_noise_std: float = 0.0
     speed_noise_std: float = 0.0
     noise_seed: int = 0
+    break_time: float = -1.0
 
     @property
     def period_ns(self) -> int:
@@ -131,7 +138,8 @@ class PlantConfig:
                    d_r=Sinusoid.from_flat(params, "rewinder"),
                    tension_noise_std=params["plant.noise.tension_std"],
                    speed_noise_std=params["plant.noise.speed_std"],
-                   noise_seed=int(params["plant.noise.seed"]))
+                   noise_seed=int(params["plant.noise.seed"]),
+                   break_time=float(params["plant.break_time"]))
 
 
 class Plant:
@@ -176,7 +184,16 @@ class Plant:
         self.state = [cfg.initial_tension, w_u, w_r, 0.0, 0.0]
         self.applied = (0.0, 0.0)
         self.ended: Optional[str] = None
+        self.broken = False
+        self.events: list = []          # (t, text) of web events, in order
         self._rng = random.Random(cfg.noise_seed)
+
+    @property
+    def web_state(self) -> str:
+        """``"broken"``, ``"slack"`` (z <= 0) or ``"taut"``."""
+        if self.broken:
+            return "broken"
+        return "slack" if self.state[0] <= 0.0 else "taut"
 
     @property
     def t_ns(self) -> int:
@@ -196,11 +213,14 @@ class Plant:
         external disturbances of Section 5.
         """
         z, w_u, w_r, th_u, th_r = x
-        tension = z if z > 0.0 else 0.0
+        tension = z if (z > 0.0 and not self.broken) else 0.0
         c = self.model.coefficients(self._Ru0 - self._a_over_2pi * th_u,
                                     self._Rr0 + self._a_over_2pi * th_r)
         cfg = self.config
-        dz = c.c1 * w_u + c.c2 * w_r * tension + c.c3 * w_r + cfg.d_T(t)
+        if self.broken:
+            dz = 0.0
+        else:
+            dz = c.c1 * w_u + c.c2 * w_r * tension + c.c3 * w_r + cfg.d_T(t)
         dw_u = c.c4 * torque_u + c.c5 * tension + c.c6 * w_u + c.c7 * w_u * w_u + cfg.d_u(t)
         dw_r = c.c8 * torque_r + c.c9 * tension + c.c10 * w_r + c.c11 * w_r * w_r + cfg.d_r(t)
         return dz, dw_u, dw_r, w_u, w_r
@@ -240,8 +260,25 @@ class Plant:
         self.t = sample_time(self.step_index, self._period_ns)  # no drift of the sample clock
         self.state = x
         self.applied = (m_u, m_r)
+        self._check_break()
         self.ended = self._check_limits()
         return self.ended
+
+    def _check_break(self) -> None:
+        if self.broken:
+            return
+        z = self.state[0]
+        cfg = self.config
+        if z > self._p.web.break_tension:
+            text = (f"web broke: tension {z:.6g} N above break tension "
+                    f"{self._p.web.break_tension:g} N at t = {self.t:.6g} s")
+        elif 0.0 <= cfg.break_time <= self.t:
+            text = f"web broke: commanded break (plant.break_time) at t = {self.t:.6g} s"
+        else:
+            return
+        self.broken = True
+        self.state[0] = 0.0
+        self.events.append((self.t, text))
 
     def _check_limits(self) -> Optional[str]:
         z, w_u, w_r, th_u, th_r = self.state
@@ -249,9 +286,6 @@ class Plant:
         if r_u <= self._Rcu:
             return (f"unwinder reached its core (r_u = {r_u:.6g} m <= core radius "
                     f"{self._Rcu:g} m) at t = {self.t:.6g} s")
-        if z > self._p.web.break_tension:
-            return (f"web broke: tension {z:.6g} N above break tension "
-                    f"{self._p.web.break_tension:g} N at t = {self.t:.6g} s")
         if not all(math.isfinite(v) for v in self.state):
             return f"plant state is not finite at t = {self.t:.6g} s"
         return None
@@ -261,7 +295,7 @@ class Plant:
         """The sample at the current time, with measurement noise if configured."""
         z, w_u, w_r, th_u, th_r = self.state
         cfg = self.config
-        tension = z if z > 0.0 else 0.0
+        tension = z if (z > 0.0 and not self.broken) else 0.0
         if cfg.tension_noise_std > 0.0:
             tension += self._rng.gauss(0.0, cfg.tension_noise_std)
         if cfg.speed_noise_std > 0.0:
@@ -275,11 +309,11 @@ class Plant:
     def truth(self) -> Truth:
         """Ground truth at the current time (lumped disturbances w.r.t. the nominal model)."""
         z, w_u, w_r, th_u, th_r = self.state
-        tension = z if z > 0.0 else 0.0
+        tension = z if (z > 0.0 and not self.broken) else 0.0
         m_u, m_r = self.applied
         t = self.t
         dz, dw_u, dw_r, _, _ = self.derivatives(t, self.state, m_u, m_r)
-        if z <= 0.0 and dz < 0.0:
+        if (z <= 0.0 and dz < 0.0) or self.broken:
             dT = 0.0
         else:
             dT = dz
@@ -289,4 +323,4 @@ class Plant:
         cfg = self.config
         slack = -z * self._L / self._es if z < 0.0 else 0.0
         return Truth(t, tension, w_u, w_r, r_u, r_r, J_u, J_r, dT - nT, dw_u - nu, dw_r - nr,
-                     cfg.d_T(t), cfg.d_u(t), cfg.d_r(t), slack)
+                     cfg.d_T(t), cfg.d_u(t), cfg.d_r(t), slack, 1.0 if self.broken else 0.0)
