@@ -174,6 +174,9 @@ EXPECTED_TYPES: Dict[str, str] = {
     TOPIC_CLOCK: CLOCK,
     TOPIC_RUN_PARAMETERS: STRING,
     TOPIC_PARAMETER_EVENTS: PARAMETER_EVENT,
+    "/r2r/plant/diagnostics": JOINT_STATE,
+    "/r2r/observer/diagnostics": JOINT_STATE,
+    "/r2r/controller/diagnostics": JOINT_STATE,
 }
 """Message type of every topic of the stack (kept equal to
 ``r2r_control.topics.RECORDED_TOPICS``; checked by the tests).  A bag with another

@@ -20,6 +20,9 @@ empty): ``/r2r/disturbance_estimate`` (observer), ``/r2r/controller/internals``
 ``/r2r/status`` (plant, std_msgs/String, latched): JSON ``{"state", "step", "t",
 "samples", "reason"}``; state is ``waiting``, ``running``, ``finished`` or ``ended``.
 ``/clock`` (plant, rosgraph_msgs/Clock): sim time in lockstep mode.
+``/r2r/<node>/diagnostics`` (plant, observer, controller): labelled vector of event
+counters (``DIAGNOSTIC_LABELS``), published when a counter changes; stamp = the latest
+sample time the node has seen.
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ TRUTH = "/r2r/truth"
 STATUS = "/r2r/status"
 CLOCK = "/clock"
 RUN_PARAMETERS = "/r2r/run_parameters"
+DIAGNOSTICS = {node: f"/r2r/{node}/diagnostics" for node in ("plant", "observer", "controller")}
 PARAMETER_EVENTS = "/parameter_events"
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
@@ -56,9 +60,20 @@ SIGNAL_TOPICS = {
     TRUTH: (JOINT_STATE, TRUTH_LABELS),
 }
 
+#: Labels of each node's ``/r2r/<node>/diagnostics`` labelled vector (event counters,
+#: published when a counter changes and at the end of the run).
+DIAGNOSTIC_LABELS = {
+    "plant": ("bad_commands", "ignored_commands", "resends", "late_commands", "stale_steps",
+              "dropped_samples", "web_broken"),
+    "observer": ("bad_measurements", "bad_internals"),
+    "controller": ("bad_measurements", "bad_estimates", "fallback_steps", "stale_events",
+                   "nonfinite_outputs", "safe_mode"),
+}
+
 #: Every topic a run records, with its type.
 RECORDED_TOPICS = {
     **{topic: spec[0] for topic, spec in SIGNAL_TOPICS.items()},
+    **{topic: JOINT_STATE for topic in DIAGNOSTICS.values()},
     STATUS: STRING,
     CLOCK: CLOCK_TYPE,
     PARAMETER_EVENTS: PARAMETER_EVENT_TYPE,

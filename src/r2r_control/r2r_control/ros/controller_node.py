@@ -30,8 +30,9 @@ from r2r_control.core.controller import CascadedSMC, SMCGains
 from r2r_control.core.observers import ZERO_ESTIMATE
 from r2r_control.core.parameters import node_table
 from r2r_control.core.signals import PiecewiseLinear
-from r2r_control.ros.messages import (BadMessage, command_msg, estimate_from_msg,
-                                      internals_msg, measurement_from_msg)
+from r2r_control.core.safety import SafetyLimits, check_measurement
+from r2r_control.ros.messages import (BadMessage, Diagnostics, command_msg, estimate_from_msg,
+                                      internals_msg, measurement_from_msg, stamp_of)
 from r2r_control.ros.node_runtime import QOS_CONTROL, StackNode, run_node
 from r2r_control.ros.param_table import ParameterGuard, declare_table
 from r2r_control.ros.status import StatusFollower
@@ -52,14 +53,17 @@ class ControllerNode(StackNode):
         self.pub_int = self.create_publisher(JointState, topics.INTERNALS, QOS_CONTROL)
         sub_est = self.create_subscription(JointState, topics.ESTIMATE, self._on_estimate,
                                            QOS_CONTROL)
-        self.status = StatusFollower(self)
+        self.status = StatusFollower(
+            self, before_end=lambda: self.diag.publish_if_changed(force=True))
         # lockstep with an observer: hear the observer before the plant can start
         needed = [sub_est] if (self.lockstep and self.params["controller.use_observer"]) else []
         self.when_matched(needed, lambda: self.create_subscription(
             JointState, topics.MEASUREMENT, self._on_measurement, QOS_CONTROL))
 
-        self.bad_messages = 0
-        self.fallback_steps = 0
+        self.limits = SafetyLimits.from_flat(self.params)
+        self.diag = Diagnostics(self, "controller")
+        self._stale = False
+        self._last_meas_wall: Optional[float] = None
         self._compensating = True
         self._pending = None                # (stamp, Measurement, wall time received)
         self._estimates: Dict[int, Any] = {}
@@ -68,15 +72,27 @@ class ControllerNode(StackNode):
         self._last_out = None               # cached (command msg, internals msg)
         self._timer = self.create_timer(0.01, self._check_timeout,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
+        if not self.lockstep:
+            self._stale_timer = self.create_timer(
+                self.smc.safety.period if self.smc.safety else 0.001, self._check_stale,
+                clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f"controller ready: switching {self.params['controller.switching']}, "
             f"observer {'used' if self.params['controller.use_observer'] else 'not used'}, "
             f"{self.params['loop.mode']}")
 
     # -- parameters ---------------------------------------------------------------------
+    @property
+    def fallback_steps(self) -> int:
+        return int(self.diag.counters["fallback_steps"])
+
     def _on_params(self, changed: Dict[str, Any]) -> None:
         self.params.update(changed)
         p = self.params
+        if any(k.startswith("safety.") for k in changed):
+            self.limits = SafetyLimits.from_flat(p)
+            if self.smc.safety is not None:
+                self.smc.safety.limits = self.limits
         if any(k.startswith("controller.k_") or k.startswith("controller.boundary")
                or k == "controller.switching" for k in changed):
             self.smc.gains = SMCGains.from_flat(p)
@@ -87,18 +103,36 @@ class ControllerNode(StackNode):
             self.smc.line_speed_ref = PiecewiseLinear(p["setpoint.line_speed.times"],
                                                       p["setpoint.line_speed.values"])
 
-    def _refuse(self, what: str, exc: Exception) -> None:
-        self.bad_messages += 1
-        self.get_logger().warn(f"refused {what} #{self.bad_messages}: {exc}; keeping the last "
-                               "good state", throttle_duration_sec=1.0)
+    def _refuse(self, label: str, what: str, exc: Exception) -> None:
+        self.diag.bump(label)
+        self.diag.publish_if_changed()
+        self.get_logger().warn(f"refused {what} #{int(self.diag.counters[label])}: {exc}; "
+                               "keeping the last good state", throttle_duration_sec=1.0)
+
+    def _hold(self, stamp: Optional[int]) -> None:
+        """Answer a sample that cannot be used with the last good torques (held)."""
+        if stamp is None or (self._last_stamp is not None and stamp <= self._last_stamp):
+            return
+        m_u, m_r = self.smc._last_torques
+        self.pub_cmd.publish(command_msg(stamp, m_u, m_r))
 
     # -- inputs ---------------------------------------------------------------------------
     def _on_measurement(self, msg: JointState) -> None:
         try:
             stamp, m = measurement_from_msg(msg)
+            reason = check_measurement(m, self.limits)
+            if reason:
+                raise BadMessage(reason)
         except BadMessage as exc:
-            self._refuse("measurement", exc)
+            self._refuse("bad_measurements", "measurement", exc)
+            self._hold(stamp_of(msg))
             return
+        self._last_meas_wall = time.perf_counter()
+        if self._stale:
+            self._stale = False
+            if self.smc.safety is not None and self.smc.safety.reason == "measurements stale":
+                self.smc.safety.leave()
+            self.get_logger().info("measurements are back: control resumed")
         if stamp == self._last_stamp and self._last_out is not None:
             for out in self._last_out:       # a re-sent sample: same answer
                 (self.pub_cmd if out.name[0] == "unwinder" else self.pub_int).publish(out)
@@ -112,7 +146,7 @@ class ControllerNode(StackNode):
         try:
             stamp, est = estimate_from_msg(msg)
         except BadMessage as exc:
-            self._refuse("disturbance estimate", exc)
+            self._refuse("bad_estimates", "disturbance estimate", exc)
             return
         self._estimates[stamp] = est
         self._latest_estimate = (stamp, est)
@@ -147,15 +181,51 @@ class ControllerNode(StackNode):
         if est is None:
             return
         if est is ZERO_ESTIMATE and self.params["controller.use_observer"]:
-            self.fallback_steps += 1
+            self.diag.bump("fallback_steps")
         self._pending = None
-        out = self.smc.compute(m, est)
+        was_safe = self.smc.safety is not None and self.smc.safety.safe
+        try:
+            out = self.smc.compute(m, est)
+        except FloatingPointError as exc:       # never publish a non-finite torque
+            self.diag.bump("nonfinite_outputs")
+            self.get_logger().error(f"{exc}: holding the last good torques",
+                                    throttle_duration_sec=1.0)
+            self._hold(stamp)
+            self._last_stamp = stamp
+            return
+        if out.safe_mode and not was_safe:
+            self.get_logger().error(f"safe action: {self.smc.safety.reason}; torques ramped "
+                                    f"to zero at {self.limits.torque_ramp:g} N m/s")
+        self.diag.set("safe_mode", out.safe_mode)
         cmd = command_msg(stamp, out.torque_u, out.torque_r)
         internals = internals_msg(stamp, out)
         self.pub_cmd.publish(cmd)
         self.pub_int.publish(internals)
         self._last_stamp, self._last_out = stamp, (cmd, internals)
         self._estimates.pop(stamp, None)
+        self.diag.publish_if_changed(stamp)
+
+    def _check_stale(self) -> None:
+        """Real time: no measurement for safety.measurement_timeout -> safe action."""
+        if self._last_meas_wall is None or self.status.ended:
+            return
+        age = time.perf_counter() - self._last_meas_wall
+        if age < self.params["safety.measurement_timeout"]:
+            return
+        if not self._stale:
+            self._stale = True
+            self.diag.bump("stale_events")
+            self.get_logger().error(f"no measurement for {age:.3g} s: safe action (torques "
+                                    "ramped to zero) until measurements return")
+            if self.smc.safety is not None:
+                self.smc.safety.enter("measurements stale")
+        if self.smc.safety is not None:
+            m_u, m_r = self.smc.safety.ramp(self.smc._last_torques)
+            self.smc._last_torques = (m_u, m_r)
+            stamp = self._last_stamp or 0
+            self.pub_cmd.publish(command_msg(stamp, m_u, m_r))
+        self.diag.set("safe_mode", 1.0)
+        self.diag.publish_if_changed()
 
     def _check_timeout(self) -> None:
         if self._pending is None or not self.lockstep:

@@ -9,7 +9,7 @@ instead of propagating a NaN.
 from __future__ import annotations
 
 import math
-from typing import Sequence, Tuple
+from typing import Optional, Sequence, Tuple
 
 from sensor_msgs.msg import JointState
 
@@ -33,6 +33,14 @@ def _finite(values: Sequence[float], what: str) -> None:
 def _names(msg: JointState, expected: Sequence[str], what: str) -> None:
     if tuple(msg.name) != tuple(expected):
         raise BadMessage(f"{what} has names {list(msg.name)}, expected {list(expected)}")
+
+
+def stamp_of(msg) -> Optional[int]:
+    """The stamp of a JointState in ns, or None if it has none usable."""
+    try:
+        return stamp_to_ns(msg)
+    except Exception:  # pragma: no cover - malformed header
+        return None
 
 
 # -- measurement --------------------------------------------------------------------------
@@ -103,3 +111,43 @@ def surfaces_from_internals(msg: JointState, torque_limit_u: float,
 
 def truth_msg(stamp_ns: int, truth: Truth) -> JointState:
     return labeled_vector(stamp_ns, topics.TRUTH_LABELS, truth[1:])
+
+
+class Diagnostics:
+    """Event counters of a node, published on ``/r2r/<node>/diagnostics`` when they change
+    (at most once per ``min_interval`` s of sample time, and always with ``force``).
+
+    ``counters`` holds the values of ``topics.DIAGNOSTIC_LABELS[node]``; call
+    :meth:`bump` / :meth:`set` and then :meth:`publish_if_changed` (cheap when nothing
+    changed).
+    """
+
+    def __init__(self, node, name: str, min_interval: float = 0.1):
+        from r2r_control.ros.node_runtime import QOS_CONTROL
+
+        self.labels = topics.DIAGNOSTIC_LABELS[name]
+        self.counters = {label: 0.0 for label in self.labels}
+        self._published = None
+        self._published_stamp: Optional[int] = None
+        self._interval_ns = int(min_interval * 1e9)
+        self.stamp_ns = 0
+        self._pub = node.create_publisher(JointState, topics.DIAGNOSTICS[name], QOS_CONTROL)
+
+    def bump(self, label: str, by: float = 1.0) -> None:
+        self.counters[label] += by
+
+    def set(self, label: str, value: float) -> None:
+        self.counters[label] = float(value)
+
+    def publish_if_changed(self, stamp_ns: Optional[int] = None, force: bool = False) -> None:
+        if stamp_ns is not None:
+            self.stamp_ns = max(self.stamp_ns, int(stamp_ns))
+        values = tuple(self.counters[label] for label in self.labels)
+        if values == self._published and not force:
+            return
+        # at most one message per min_interval of sample time (the first change at once)
+        if (not force and self._published_stamp is not None
+                and self.stamp_ns - self._published_stamp < self._interval_ns):
+            return
+        self._pub.publish(labeled_vector(self.stamp_ns, self.labels, values))
+        self._published, self._published_stamp = values, self.stamp_ns

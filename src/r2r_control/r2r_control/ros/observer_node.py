@@ -25,8 +25,10 @@ from std_msgs.msg import String
 from r2r_control import topics
 from r2r_control.core.observers import FuzzyObserver, HighGainObserver, make_observer
 from r2r_control.core.parameters import node_table
-from r2r_control.ros.messages import (BadMessage, estimate_msg, measurement_from_msg,
-                                      surfaces_from_internals)
+from r2r_control.core.safety import SafetyLimits, check_measurement
+from r2r_control.ros.messages import (BadMessage, Diagnostics, estimate_msg,
+                                      measurement_from_msg, surfaces_from_internals,
+                                      stamp_of)
 from r2r_control.ros.node_runtime import QOS_CONTROL, QOS_LATCHED, StackNode, run_node
 from r2r_control.ros.param_table import ParameterGuard, declare_table
 from r2r_control.ros.status import StatusFollower
@@ -51,12 +53,15 @@ class ObserverNode(StackNode):
         if self.kind == "fuzzy":
             needed.append(self.create_subscription(JointState, topics.INTERNALS,
                                                    self._on_internals, QOS_CONTROL))
-        self.status = StatusFollower(self)
+        self.status = StatusFollower(
+            self, before_end=lambda: self.diag.publish_if_changed(force=True))
         # lockstep fuzzy: hear the controller's surfaces before the plant can start
         self.when_matched(needed if self.lockstep else [], lambda: self.create_subscription(
             JointState, topics.MEASUREMENT, self._on_measurement, QOS_CONTROL))
 
-        self.bad_messages = 0
+        self.limits = SafetyLimits.from_flat(self.params)
+        self.diag = Diagnostics(self, "observer")
+        self._last_est = None
         self._pending = None          # (stamp, Measurement) waiting for its surfaces
         self._last_stamp: Optional[int] = None
         self._last_msg: Optional[JointState] = None
@@ -67,6 +72,7 @@ class ObserverNode(StackNode):
     def _on_params(self, changed: Dict[str, Any]) -> None:
         self.params.update(changed)
         p = self.params
+        self.limits = SafetyLimits.from_flat(p)
         if isinstance(self.observer, HighGainObserver):
             self.observer.set_eps((p["observer.hgdob.eps_tension"],
                                    p["observer.hgdob.eps_unwinder"],
@@ -78,16 +84,26 @@ class ObserverNode(StackNode):
                 (p[f + "bound_tension"], p[f + "bound_unwinder"], p[f + "bound_rewinder"]),
                 p[f + "leakage"])
 
-    def _refuse(self, what: str, exc: Exception) -> None:
-        self.bad_messages += 1
-        self.get_logger().warn(f"refused {what} #{self.bad_messages}: {exc}; keeping the last "
-                               "good state", throttle_duration_sec=1.0)
+    def _refuse(self, label: str, what: str, exc: Exception) -> None:
+        self.diag.bump(label)
+        self.diag.publish_if_changed()
+        self.get_logger().warn(f"refused {what} #{int(self.diag.counters[label])}: {exc}; "
+                               "keeping the last good state", throttle_duration_sec=1.0)
 
     def _on_measurement(self, msg: JointState) -> None:
         try:
             stamp, m = measurement_from_msg(msg)
+            reason = check_measurement(m, self.limits)
+            if reason:
+                raise BadMessage(reason)
         except BadMessage as exc:
-            self._refuse("measurement", exc)
+            self._refuse("bad_measurements", "measurement", exc)
+            # keep the state; answer the sample with the last good estimate (held) so a
+            # lockstep loop goes on
+            stamp = stamp_of(msg)
+            if self._last_est is not None and stamp is not None and (
+                    self._last_stamp is None or stamp > self._last_stamp):
+                self.pub_est.publish(estimate_msg(stamp, self._last_est))
             return
         if stamp == self._last_stamp and self._last_msg is not None:
             self.pub_est.publish(self._last_msg)   # re-sent sample: same answer
@@ -101,7 +117,7 @@ class ObserverNode(StackNode):
         try:
             stamp, surfaces = surfaces_from_internals(msg, self.lim_u, self.lim_r)
         except BadMessage as exc:
-            self._refuse("controller internals", exc)
+            self._refuse("bad_internals", "controller internals", exc)
             return
         self._surfaces[stamp] = surfaces
         self._latest_surfaces = surfaces
@@ -128,7 +144,8 @@ class ObserverNode(StackNode):
         est = self.observer.update(m, surfaces)
         out = estimate_msg(stamp, est)
         self.pub_est.publish(out)
-        self._last_stamp, self._last_msg = stamp, out
+        self._last_stamp, self._last_msg, self._last_est = stamp, out, est
+        self.diag.publish_if_changed(stamp)
 
 
 def main(args=None) -> int:

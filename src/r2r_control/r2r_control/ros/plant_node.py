@@ -16,6 +16,7 @@ Run: ``ros2 run r2r_control plant --ros-args --params-file config/paper_scenario
 from __future__ import annotations
 
 import json
+import random
 import sys
 import time
 from typing import Any, Dict, List, Optional
@@ -29,8 +30,8 @@ from r2r_control import topics
 from r2r_control.core.parameters import node_table
 from r2r_control.core.plant import Plant, PlantConfig
 from r2r_control.core.signals import Sinusoid
-from r2r_control.ros.messages import (BadMessage, command_from_msg, measurement_msg,
-                                      truth_msg)
+from r2r_control.ros.messages import (BadMessage, Diagnostics, command_from_msg,
+                                      measurement_msg, truth_msg)
 from r2r_control.ros.node_runtime import (QOS_CONTROL, QOS_LATCHED, StackNode, ns_to_stamp,
                                           run_node)
 from r2r_control.ros.param_table import ParameterGuard, declare_table
@@ -67,12 +68,10 @@ class PlantNode(StackNode):
                           if self.mode == "lockstep" else None)
         self.create_subscription(JointState, topics.COMMAND, self._on_command, QOS_CONTROL)
 
+        self.diag = Diagnostics(self, "plant")
+        self._drop_rng = random.Random(p["plant.noise.seed"] + 1)
+        self._events_seen = 0
         self.state = "waiting"
-        self.bad_commands = 0
-        self.ignored_commands = 0
-        self.resends = 0
-        self.late_commands = 0
-        self.stale_steps = 0
         self._command = (0.0, 0.0)
         self._command_stamp: Optional[int] = None
         self._command_wall: Optional[float] = None
@@ -89,6 +88,19 @@ class PlantNode(StackNode):
         self._start_timer = self.create_timer(0.02, self._try_start, clock=self.steady)
         self._watch_timer = None
         self._tick_timer = None
+
+    # counters (kept in the diagnostics message)
+    @property
+    def bad_commands(self) -> int:
+        return int(self.diag.counters["bad_commands"])
+
+    @property
+    def resends(self) -> int:
+        return int(self.diag.counters["resends"])
+
+    @property
+    def late_commands(self) -> int:
+        return int(self.diag.counters["late_commands"])
 
     # -- parameters ---------------------------------------------------------------------
     def _on_params(self, changed: Dict[str, Any]) -> None:
@@ -119,8 +131,20 @@ class PlantNode(StackNode):
     # -- publishing ---------------------------------------------------------------------------
     def _publish_sample(self) -> None:
         stamp = self.plant.t_ns
-        self.pub_meas.publish(measurement_msg(self.plant.measure(), stamp))
+        m = self.plant.measure()
+        drop = self.params["plant.drop_fraction"]
+        if self.mode == "realtime" and drop > 0.0 and self._drop_rng.random() < drop:
+            self.diag.bump("dropped_samples")      # fault injection: the sample is lost
+        else:
+            self.pub_meas.publish(measurement_msg(m, stamp))
         self.pub_truth.publish(truth_msg(stamp, self.plant.truth()))
+        if len(self.plant.events) > self._events_seen:
+            for t, text in self.plant.events[self._events_seen:]:
+                self.get_logger().error(text)
+            self._events_seen = len(self.plant.events)
+            self.diag.set("web_broken", 1.0 if self.plant.broken else 0.0)
+            self._publish_status()
+        self.diag.publish_if_changed(stamp)
         k = self.plant.step_index
         if self.pub_clock is not None and k % self.params["plant.clock_divider"] == 0:
             self.pub_clock.publish(ClockMsg(clock=ns_to_stamp(stamp)))
@@ -131,7 +155,9 @@ class PlantNode(StackNode):
         k = self.plant.step_index
         status = {"state": self.state, "step": k, "t": self.plant.t, "samples": k + 1,
                   "reason": self._end_reason or "", "mode": self.mode,
-                  "bad_commands": self.bad_commands, "resends": self.resends}
+                  "web": self.plant.web_state,
+                  "events": [text for _t, text in self.plant.events],
+                  **{label: int(v) for label, v in self.diag.counters.items()}}
         if self.mode == "realtime" and self.state in ("finished", "ended"):
             status.update(self.realtime_report())
         self.pub_status.publish(String(data=json.dumps(status)))
@@ -142,7 +168,6 @@ class PlantNode(StackNode):
         steps = max(self.plant.step_index, 1)
         return {"achieved_rate_hz": steps / wall if wall > 0 else float("nan"),
                 "late_fraction": self.late_commands / steps,
-                "stale_steps": self.stale_steps,
                 "latency_p50_ms": 1e3 * percentile(self._latencies, 50),
                 "latency_p99_ms": 1e3 * percentile(self._latencies, 99)}
 
@@ -151,7 +176,8 @@ class PlantNode(StackNode):
         try:
             stamp, m_u, m_r = command_from_msg(msg)
         except BadMessage as exc:
-            self.bad_commands += 1
+            self.diag.bump("bad_commands")
+            self.diag.publish_if_changed()
             self.get_logger().warn(f"refused command #{self.bad_commands}: {exc}; keeping the "
                                    "last good torques", throttle_duration_sec=1.0)
             return
@@ -164,7 +190,7 @@ class PlantNode(StackNode):
             self._command, self._command_stamp, self._command_wall = (m_u, m_r), stamp, now
             return
         if stamp != self.plant.t_ns:
-            self.ignored_commands += 1  # a duplicate or an answer to a re-sent sample
+            self.diag.bump("ignored_commands")  # a duplicate or an answer to a re-sent sample
             return
         if self.plant.step_index >= self.n_steps:
             self._finish("finished", None)
@@ -179,14 +205,14 @@ class PlantNode(StackNode):
         if self.state != "running":
             return
         if self._command_stamp != self.plant.t_ns:
-            self.late_commands += 1
+            self.diag.bump("late_commands")
         fresh = (self._command_wall is not None
                  and time.perf_counter() - self._command_wall <= self.params["plant.command_timeout"])
         if fresh:
             m_u, m_r = self._command
         else:
             m_u = m_r = 0.0
-            self.stale_steps += 1
+            self.diag.bump("stale_steps")
             if self.plant.step_index > 0:
                 self.get_logger().warn("no fresh torque command: drives at zero torque",
                                        throttle_duration_sec=1.0)
@@ -203,7 +229,7 @@ class PlantNode(StackNode):
         if self.state != "running":
             return
         if time.perf_counter() - self._progress_wall >= self.params["plant.resend_period"]:
-            self.resends += 1
+            self.diag.bump("resends")
             self.get_logger().warn(f"no command for sample {self.plant.step_index} "
                                    f"(t = {self.plant.t:.6g} s): re-publishing it",
                                    throttle_duration_sec=5.0)
@@ -218,6 +244,7 @@ class PlantNode(StackNode):
         for timer in (self._watch_timer, self._tick_timer):
             if timer is not None:
                 timer.cancel()
+        self.diag.publish_if_changed(self.plant.t_ns, force=True)
         self._publish_status()
         log = self.get_logger().info if state == "finished" else self.get_logger().error
         text = (f"run {state} after {self.plant.step_index} steps (t = {self.plant.t:.6g} s)"

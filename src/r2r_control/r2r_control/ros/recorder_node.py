@@ -152,7 +152,9 @@ class RecorderNode(StackNode):
 
     def _maybe_finish(self) -> None:
         now = time.perf_counter()
-        expected = int(self._end_status.get("samples", 0))
+        # samples the plant dropped on purpose (fault injection) never come
+        expected = (int(self._end_status.get("samples", 0))
+                    - int(self._end_status.get("dropped_samples", 0)))
         complete = self.counts[topics.MEASUREMENT] >= expected
         quiet = now - self._last_message_wall >= 0.2
         timed_out = now - self._end_wall >= self.params["recorder.finish_timeout"]

@@ -29,10 +29,11 @@ class StatusFollower:
     the node's last messages leave first)."""
 
     def __init__(self, node, on_end: Optional[Callable[[Dict[str, Any]], None]] = None,
-                 grace: float = 0.3):
+                 grace: float = 0.3, before_end: Optional[Callable[[], None]] = None):
         self.node = node
         self.latest: Dict[str, Any] = {}
         self._on_end = on_end
+        self._before_end = before_end
         self._grace = grace
         self._ended = False
         self._timer = None
@@ -43,6 +44,8 @@ class StatusFollower:
         if self._ended or self.latest.get("state") not in END_STATES:
             return
         self._ended = True
+        if self._before_end is not None:
+            self._before_end()          # e.g. the final diagnostics, while the recorder listens
         if self._on_end is not None:
             self._on_end(self.latest)
             return
