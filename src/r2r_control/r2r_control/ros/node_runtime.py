@@ -24,7 +24,6 @@ Exit status of :func:`run_node`:
 from __future__ import annotations
 
 import array
-import sys
 import time
 import traceback
 import warnings
@@ -214,10 +213,16 @@ def run_node(node_class: Callable[..., Node], args: Optional[Sequence[str]] = No
         status = 2 if starting else 1
     except SystemExit as exc:  # e.g. exit_on_bad_parameters inside the constructor
         status = exc.code if isinstance(exc.code, int) else 1
-    except BaseException:
-        (node.get_logger() if node is not None else log).fatal(
-            "unhandled exception:\n" + traceback.format_exc())
-        status = 1
+    except BaseException as exc:
+        if node is not None and not starting and not node.context.ok():
+            # SIGINT/SIGTERM shut the context down while a callback was running (e.g.
+            # "publisher's context is invalid" from publish()): a clean stop, not a crash.
+            log.debug(f"ignoring {type(exc).__name__} raised during shutdown: {exc}")
+            status = 0
+        else:
+            (node.get_logger() if node is not None else log).fatal(
+                "unhandled exception:\n" + traceback.format_exc())
+            status = 1
     finally:
         if ex is not None:
             try:

@@ -1,0 +1,165 @@
+"""ROS 2 Jazzy launch file: the r2r_control node stack for one run.
+
+Usage (after ``colcon build`` and sourcing ``install/setup.bash``)::
+
+    ros2 launch r2r_control r2r_stack.launch.py observer:=hgdob mode:=lockstep bag:=bags/hgdob_run
+    ros2 launch r2r_control r2r_stack.launch.py observer:=fuzzy   # bag: bags/fuzzy_<UTC time>
+    ros2 launch r2r_control r2r_stack.launch.py observer:=smc_sat record:=false
+    ros2 launch r2r_control r2r_stack.launch.py scenario:=/path/to/my_scenario.yaml
+    ros2 launch r2r_control r2r_stack.launch.py --show-args
+
+It does what ``python -m r2r_control.launcher`` does (``r2r_control/launcher.py``):
+
+* ``plant``, ``observer``, ``controller`` and ``recorder`` (console_scripts of the
+  package) each get the parameter files ``<scenario>`` then
+  ``share/r2r_control/config/paper_<observer>.yaml`` (a later file overrides an
+  earlier one), then a dict of overrides that launch_ros writes to one more
+  (last) parameter file: ``loop.mode:=<mode>`` for every node,
+  ``use_sim_time:=true`` for every node but the plant in lockstep mode,
+  ``plant.wait_for_subscribers:=3`` (2 with ``record:=false``), and
+  ``recorder.bag_path:=<absolute bag path>``.
+* The run ends by itself: the plant publishes the final status and exits 0, the
+  recorder closes the bag and exits 0.  The launch shuts down (SIGINT to the nodes
+  still running) when the plant and the recorder have both exited (the plant alone
+  with ``record:=false``), or as soon as any node exits with a non-zero code.
+
+Arguments (``--show-args``): ``observer`` (smc_sat | hgdob | fuzzy, default hgdob),
+``scenario`` (parameter file, default the installed ``paper_scenario.yaml``),
+``mode`` (lockstep | realtime, default lockstep; it overrides ``loop.mode`` of the
+files so that ``use_sim_time`` always matches it), ``bag`` (bag folder, must not
+exist; default ``bags/<observer>_<UTC time>`` relative to the working directory),
+``record`` (true | false, default true).
+
+Note: ``ros2 launch`` (Jazzy) exits 0 even when a node failed -- look for
+"process has died" in the output, or use ``python -m r2r_control.launcher``, which
+exits 1 naming the failed node.
+"""
+
+import datetime
+import os
+
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.actions import EmitEvent
+from launch.actions import LogInfo
+from launch.actions import OpaqueFunction
+from launch.actions import RegisterEventHandler
+from launch.conditions import evaluate_condition_expression
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
+from launch.substitutions import LaunchConfiguration
+from launch.substitutions import PathJoinSubstitution
+from launch_ros.actions import Node
+from launch_ros.substitutions import FindPackageShare
+
+PACKAGE = 'r2r_control'
+NODES = ('plant', 'observer', 'controller', 'recorder')  # as r2r_control.launcher.NODES
+OBSERVERS = ('smc_sat', 'hgdob', 'fuzzy')
+MODES = ('lockstep', 'realtime')
+DEFAULT_OBSERVER = 'hgdob'  # observer.type's default (r2r_control/core/parameters.py)
+DEFAULT_MODE = 'lockstep'   # loop.mode's default
+
+
+def config_file(name):
+    """``share/r2r_control/config/<name>`` as a substitution."""
+    return PathJoinSubstitution([FindPackageShare(PACKAGE), 'config', name])
+
+
+def default_bag_path(label):
+    """``bags/<label>_<UTC time>``: the format of recorder_node.default_bag_path()."""
+    stamp = datetime.datetime.now(datetime.timezone.utc).strftime('%Y%m%dT%H%M%S_%fZ')
+    return os.path.join('bags', f'{label}_{stamp}')
+
+
+def node_overrides(node, mode, record, bag_path):
+    """The typed parameter overrides of one node (as r2r_control.launcher.run_stack)."""
+    overrides = {'loop.mode': mode}
+    if mode == 'lockstep' and node != 'plant':
+        overrides['use_sim_time'] = True
+    if node == 'plant':
+        overrides['plant.wait_for_subscribers'] = 3 if record else 2
+    if node == 'recorder':
+        overrides['recorder.bag_path'] = bag_path
+    return overrides
+
+
+def on_node_exit(event, context, *, node, required, exited):
+    """OnProcessExit handler of one node: Shutdown at the end of the run or on a failure."""
+    exited.add(node)
+    if context.is_shutdown:
+        return None  # already shutting down: the nodes stopped by it exit here
+    if event.returncode != 0:
+        reason = f'{node} exited with code {event.returncode}'
+        return [LogInfo(msg=f'r2r_stack: {reason}; stopping the other nodes'),
+                EmitEvent(event=Shutdown(reason=reason))]
+    if node in required and required <= exited:
+        return [EmitEvent(event=Shutdown(
+            reason=f'run finished ({" and ".join(sorted(required))} exited 0)'))]
+    return None
+
+
+def launch_setup(context):
+    """Build the nodes once the launch arguments are known (typed overrides need them)."""
+    observer = LaunchConfiguration('observer').perform(context)
+    mode = LaunchConfiguration('mode').perform(context)
+    record = evaluate_condition_expression(context, [LaunchConfiguration('record')])
+    scenario = os.path.abspath(LaunchConfiguration('scenario').perform(context))
+    overlay = os.path.abspath(config_file(f'paper_{observer}.yaml').perform(context))
+    # launch_ros only warns and skips a parameter file that does not exist: fail instead.
+    for path in (scenario, overlay):
+        if not os.path.isfile(path):
+            raise FileNotFoundError(f'r2r_stack: parameter file {path} not found')
+    bag_path = None
+    if record:
+        bag_path = os.path.abspath(LaunchConfiguration('bag').perform(context)
+                                   or default_bag_path(observer))
+        if os.path.exists(bag_path):
+            raise FileExistsError(f'r2r_stack: bag {bag_path} exists already; '
+                                  'choose another path (bag:=...)')
+
+    names = NODES if record else NODES[:-1]
+    required = {'plant', 'recorder'} if record else {'plant'}
+    exited = set()
+    entities = [LogInfo(msg=f'r2r_stack: observer {observer}, mode {mode}, parameter files '
+                            f'{scenario} {overlay}'
+                            + (f'; bag {bag_path}' if record else '; not recording'))]
+    for name in names:
+        node = Node(
+            package=PACKAGE,
+            executable=name,
+            name=name,
+            parameters=[scenario, overlay, node_overrides(name, mode, record, bag_path)],
+            output='screen',
+        )
+        # The handler is registered before the process is started.
+        entities.append(RegisterEventHandler(OnProcessExit(
+            target_action=node,
+            on_exit=lambda event, ctx, _n=name: on_node_exit(
+                event, ctx, node=_n, required=required, exited=exited),
+        )))
+        entities.append(node)
+    return entities
+
+
+def generate_launch_description():
+    return LaunchDescription([
+        DeclareLaunchArgument(
+            'observer', default_value=DEFAULT_OBSERVER, choices=list(OBSERVERS),
+            description='Disturbance observer: overlay config/paper_<observer>.yaml.'),
+        DeclareLaunchArgument(
+            'scenario', default_value=config_file('paper_scenario.yaml'),
+            description='Scenario parameter file (given first; the overlay overrides it).'),
+        DeclareLaunchArgument(
+            'mode', default_value=DEFAULT_MODE, choices=list(MODES),
+            description='loop.mode for every node; lockstep also sets use_sim_time:=true '
+                        'on all nodes but the plant.'),
+        DeclareLaunchArgument(
+            'bag', default_value='',
+            description='Bag folder to write (must not exist); empty: '
+                        'bags/<observer>_<UTC time> in the working directory.'),
+        DeclareLaunchArgument(
+            'record', default_value='true',
+            description='true: start the recorder and end the launch when it has '
+                        'closed the bag; false: no recorder, end when the plant exits.'),
+        OpaqueFunction(function=launch_setup),
+    ])
