@@ -35,7 +35,7 @@
       rate_hz: 1000.0             # Hz, not in paper: a typical drive/PLC loop rate
       duration: 10.0              # s, not in paper
     plant:
-      substeps: 4                 # RK4 steps per control period
+      substeps: 1                 # RK4 steps per control period (1: 4e-8 N from 16; README)
       initial_tension: 40.0       # N, not in paper: start 10 N below the set point
       initial_line_speed: 1.0     # m/s, not in paper
       mismatch:                   # true = nominal x scale (the paper's Delta c_i)

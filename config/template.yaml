@@ -49,7 +49,7 @@
     loop.mode: "lockstep"
     # ---- plant -----------------------------------------------------------------
     # RK4 integration substeps per control period (torques held over the period). Allowed: [1, 10000]. Fixed for a run.
-    plant.substeps: 4
+    plant.substeps: 1
     # Web tension at t = 0; the speeds start at the tension equilibrium for it. Not in the paper: 10 N below the set point so that the runs show a transient. [N] Allowed: [0, 1e+06] N. Fixed for a run.
     plant.initial_tension: 40.0
     # Rewinder surface speed v_r at t = 0. Not in the paper: 1 m/s. [m/s] Allowed: [0, 100] m/s. Fixed for a run.

@@ -625,3 +625,39 @@ def test_lumped_disturbance_contains_delta_c_terms_with_mismatch():
     for ch, tol in (("T", 1e-9), ("u", 1e-12), ("r", 1e-12)):   # rounding, as above
         assert size[ch] > 1e-2                      # the mismatch terms are not negligible
         assert worst[ch] < tol, ch
+
+
+# ---------------------------------------------------------------------------------------
+# 8. the fast integrator is the reference RK4
+# ---------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("substeps", [1, 3])
+@pytest.mark.parametrize("broken", [False, True])
+def test_fast_integrator_equals_reference_rk4(substeps, broken):
+    """Plant._integrate (inlined, the hot path) gives the same numbers as RK4 written on
+    Plant.derivatives, with mismatch and disturbances, taut, slack and broken."""
+    import random
+    flat = P.validate({**P.defaults(), "plant.substeps": substeps,
+                       "plant.mismatch.inertia_scale": 1.3,
+                       "plant.mismatch.friction_scale": 3.0,
+                       "disturbance.tension.offset": 0.4})
+    plant = Plant(PlantConfig.from_flat(flat))
+    plant.broken = broken
+    rng = random.Random(7)
+    for _ in range(100):
+        x = [rng.uniform(-5.0, 80.0), rng.uniform(5.0, 15.0), rng.uniform(15.0, 25.0),
+             rng.uniform(0.0, 500.0), rng.uniform(0.0, 500.0)]
+        t, mu, mr = rng.uniform(0.0, 10.0), rng.uniform(-20.0, 20.0), rng.uniform(-20.0, 20.0)
+        fast = plant._integrate(t, x, mu, mr)
+        ref = plant.rk4_reference(t, x, mu, mr)
+        assert fast == pytest.approx(ref, rel=1e-13, abs=1e-13)
+
+
+def test_one_substep_is_converged():
+    """RK4 at the 1 ms control period is already converged for this plant: 1 substep is
+    within 1e-6 N of 16 substeps (measured: 4e-8 N), far below any tracking error."""
+    ref = simulate(observer__type="hgdob", plant__substeps=16, loop__duration=2.0)
+    one = simulate(observer__type="hgdob", plant__substeps=1, loop__duration=2.0)
+    err = np.max(np.abs(one.truth["tension"] - ref.truth["tension"]))
+    assert err < 1e-6
+    assert err < 0.01 * ref.summary["tension_rms"]

@@ -201,6 +201,7 @@ class FuzzyObserver:
         self.ranges = tuple(float(r) for r in ranges)
         # Gaussian sets: centres evenly spread over [-range, range], width = spacing
         self._centres = [np.linspace(-r, r, self.rules) for r in self.ranges]
+        self._centre_list = [c.tolist() for c in self._centres]
         self._inv_width2 = [1.0 / (2.0 * ((2.0 * r / (self.rules - 1)) ** 2))
                             for r in self.ranges]
         self.set_adaptation(sigmas, bounds, leakage)
@@ -214,17 +215,28 @@ class FuzzyObserver:
         self.leakage = float(leakage)
 
     def reset(self) -> None:
-        self.weights = [np.zeros(self.rules) for _ in range(3)]
+        self._w = [[0.0] * self.rules for _ in range(3)]
+
+    @property
+    def weights(self):
+        """Rule outputs D_i of each channel (copies, as numpy arrays)."""
+        return [np.array(w) for w in self._w]
+
+    def _lambda(self, channel: int, s: float) -> list:
+        # plain floats: for n ~ 7 this is several times faster than numpy
+        k = self._inv_width2[channel]
+        z = [math.exp(-(s - c) * (s - c) * k) for c in self._centre_list[channel]]
+        total = sum(z)
+        if not total > 1e-300:  # far outside the universe: the outermost rule fires
+            z = [0.0] * self.rules
+            z[0 if s < 0 else -1] = 1.0
+            return z
+        inv = 1.0 / total
+        return [zi * inv for zi in z]
 
     def firing_strengths(self, channel: int, s: float) -> np.ndarray:
         """Normalised firing strengths Lambda(S) of one channel (eqs. 74-76)."""
-        z = np.exp(-((s - self._centres[channel]) ** 2) * self._inv_width2[channel])
-        total = z.sum()
-        if not total > 1e-300:  # far outside the universe: the outermost rule fires
-            z = np.zeros(self.rules)
-            z[0 if s < 0 else -1] = 1.0
-            return z
-        return z / total
+        return np.array(self._lambda(channel, s))
 
     def update(self, m: Measurement, surfaces: Optional[Surfaces] = None) -> DisturbanceEstimate:
         if surfaces is None:
@@ -236,13 +248,21 @@ class FuzzyObserver:
         h = self.period
         out = []
         for i in range(3):
-            lam = self.firing_strengths(i, s[i])
-            w = self.weights[i]
-            if not frozen[i]:
-                w = w + h * (self.sigmas[i] * s[i] * lam - self.leakage * w)  # eqs. 77-79
-                np.clip(w, -self.bounds[i], self.bounds[i], out=w)
-                self.weights[i] = w
-            out.append(float(w @ lam))
+            si = s[i]
+            if not math.isfinite(si):
+                si, frozen_i = 0.0, True     # never let a NaN into the weights
+            else:
+                frozen_i = frozen[i]
+            lam = self._lambda(i, si)
+            w = self._w[i]
+            if not frozen_i:
+                gain = h * self.sigmas[i] * si
+                leak = h * self.leakage
+                b = self.bounds[i]
+                w = [wj + gain * lj - leak * wj for wj, lj in zip(w, lam)]  # eqs. 77-79
+                w = [b if wj > b else (-b if wj < -b else wj) for wj in w]  # projection
+                self._w[i] = w
+            out.append(sum(wj * lj for wj, lj in zip(w, lam)))
         return DisturbanceEstimate(*out)
 
 

@@ -220,7 +220,7 @@ LOOP_PARAMS: Tuple[ParamSpec, ...] = (
 )
 
 PLANT_PARAMS: Tuple[ParamSpec, ...] = (
-    ParamSpec("plant.substeps", INTEGER, 4, "",
+    ParamSpec("plant.substeps", INTEGER, 1, "",
               "RK4 integration substeps per control period (torques held over the period).",
               1, 10000),
     _d("plant.initial_tension", 40.0, "N",

@@ -225,6 +225,89 @@ class Plant:
         dw_r = c.c8 * torque_r + c.c9 * tension + c.c10 * w_r + c.c11 * w_r * w_r + cfg.d_r(t)
         return dz, dw_u, dw_r, w_u, w_r
 
+    def rk4_reference(self, t: float, x, torque_u: float, torque_r: float) -> list:
+        """One control period of classical RK4 written on :meth:`derivatives` (the readable
+        reference that the fast :meth:`_integrate` is tested against)."""
+        n = self.config.substeps
+        h = self.config.period / n
+        f = self.derivatives
+        x = list(x)
+        for _ in range(n):
+            k1 = f(t, x, torque_u, torque_r)
+            k2 = f(t + 0.5 * h, [xi + 0.5 * h * ki for xi, ki in zip(x, k1)], torque_u, torque_r)
+            k3 = f(t + 0.5 * h, [xi + 0.5 * h * ki for xi, ki in zip(x, k2)], torque_u, torque_r)
+            k4 = f(t + h, [xi + h * ki for xi, ki in zip(x, k3)], torque_u, torque_r)
+            x = [xi + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d)
+                 for xi, a, b, c, d in zip(x, k1, k2, k3, k4)]
+            t += h
+        return x
+
+    def _integrate(self, t: float, x, m_u: float, m_r: float) -> list:
+        """RK4 over one control period, the same arithmetic as :meth:`rk4_reference` but
+        with eqs. 1, 3, 18-20 inlined on plain floats (no objects per stage): this is the
+        hot path of every simulation (~4x faster than the reference)."""
+        cfg = self.config
+        n = cfg.substeps
+        h = cfg.period / n
+        hh = 0.5 * h
+        h6 = h / 6.0
+        p = self._p
+        L = self._L
+        es_L = self._es / L
+        Tin_L = self._T_in / L
+        k_a = self._a_over_2pi
+        hrwp = self.model._half_rho_w_pi
+        awr = self.model._a_w_rho
+        Ru0, Rr0 = self._Ru0, self._Rr0
+        Ju_c = p.unwinder.core_inertia - hrwp * p.unwinder.core_radius ** 4
+        Jr_c = p.rewinder.core_inertia - hrwp * p.rewinder.core_radius ** 4
+        bu, br = p.unwinder.friction, p.rewinder.friction
+        dT_sig, du_sig, dr_sig = cfg.d_T, cfg.d_u, cfg.d_r
+        broken = self.broken
+        sin = math.sin
+
+        def dist(sig, tt):
+            return sig.offset + sig.amplitude * sin(sig.frequency * tt + sig.phase)
+
+        def rates(z, wu, wr, thu, thr, dT, du, dr):
+            r_u = Ru0 - k_a * thu
+            r_r = Rr0 + k_a * thr
+            r_u2 = r_u * r_u
+            r_r2 = r_r * r_r
+            J_u = Ju_c + hrwp * r_u2 * r_u2
+            J_r = Jr_c + hrwp * r_r2 * r_r2
+            T = z if (z > 0.0 and not broken) else 0.0
+            if broken:
+                dz = 0.0
+            else:
+                # eq. 17: c1 wu + c2 wr T + c3 wr
+                dz = (r_u * Tin_L - es_L * r_u) * wu - (r_r / L) * wr * T + es_L * r_r * wr + dT
+            dwu = (-m_u + r_u * T - bu * wu + awr * r_u2 * r_u * wu * wu) / J_u + du
+            dwr = (m_r - r_r * T - br * wr - awr * r_r2 * r_r * wr * wr) / J_r + dr
+            return dz, dwu, dwr, wu, wr
+
+        z, wu, wr, thu, thr = x
+        for _ in range(n):
+            tm = t + hh
+            te = t + h
+            d0 = (dist(dT_sig, t), dist(du_sig, t), dist(dr_sig, t))
+            dm = (dist(dT_sig, tm), dist(du_sig, tm), dist(dr_sig, tm))
+            d1 = (dist(dT_sig, te), dist(du_sig, te), dist(dr_sig, te))
+            a1, a2, a3, a4, a5 = rates(z, wu, wr, thu, thr, *d0)
+            b1, b2, b3, b4, b5 = rates(z + hh * a1, wu + hh * a2, wr + hh * a3, thu + hh * a4,
+                                       thr + hh * a5, *dm)
+            c1, c2, c3, c4, c5 = rates(z + hh * b1, wu + hh * b2, wr + hh * b3, thu + hh * b4,
+                                       thr + hh * b5, *dm)
+            e1, e2, e3, e4, e5 = rates(z + h * c1, wu + h * c2, wr + h * c3, thu + h * c4,
+                                       thr + h * c5, *d1)
+            z += h6 * (a1 + 2.0 * b1 + 2.0 * c1 + e1)
+            wu += h6 * (a2 + 2.0 * b2 + 2.0 * c2 + e2)
+            wr += h6 * (a3 + 2.0 * b3 + 2.0 * c3 + e3)
+            thu += h6 * (a4 + 2.0 * b4 + 2.0 * c4 + e4)
+            thr += h6 * (a5 + 2.0 * b5 + 2.0 * c5 + e5)
+            t = te
+        return [z, wu, wr, thu, thr]
+
     def clip_torques(self, torque_u: float, torque_r: float) -> Tuple[float, float]:
         """Torques the drives can really apply (clipped to +-torque_limit, NaN -> 0)."""
         def clip(m: float, lim: float) -> float:
@@ -240,25 +323,9 @@ class Plant:
         if self.ended:
             return self.ended
         m_u, m_r = self.clip_torques(torque_u, torque_r)
-        n = self.config.substeps
-        h = self.config.period / n
-        x = self.state
-        t = self.t
-        f = self.derivatives
-        for _ in range(n):
-            k1 = f(t, x, m_u, m_r)
-            x2 = [xi + 0.5 * h * ki for xi, ki in zip(x, k1)]
-            k2 = f(t + 0.5 * h, x2, m_u, m_r)
-            x3 = [xi + 0.5 * h * ki for xi, ki in zip(x, k2)]
-            k3 = f(t + 0.5 * h, x3, m_u, m_r)
-            x4 = [xi + h * ki for xi, ki in zip(x, k3)]
-            k4 = f(t + h, x4, m_u, m_r)
-            x = [xi + (h / 6.0) * (a + 2.0 * b + 2.0 * cc + d)
-                 for xi, a, b, cc, d in zip(x, k1, k2, k3, k4)]
-            t += h
+        self.state = self._integrate(self.t, self.state, m_u, m_r)
         self.step_index += 1
         self.t = sample_time(self.step_index, self._period_ns)  # no drift of the sample clock
-        self.state = x
         self.applied = (m_u, m_r)
         self._check_break()
         self.ended = self._check_limits()
