@@ -9,7 +9,9 @@ Usage::
 
 Every run leaves a rosbag2 bag ``<output>/<run>/`` (MCAP; the same topics and layouts
 for both backends); the metrics of all runs, read back from the bags, go to
-``<output>/comparison.md`` and ``<output>/comparison.json``.
+``<output>/comparison.md`` and ``<output>/comparison.json``, and the figures of the
+paper (Figs. 5-13, ``comparison.png``) with ``metrics.md``/``metrics.json`` of
+:mod:`r2r_control.report` next to them.
 """
 
 from __future__ import annotations
@@ -135,6 +137,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                              "(default); inprocess: the same core in one process")
     parser.add_argument("--write-template", metavar="FILE", default=None,
                         help="write the commented parameter template and exit")
+    parser.add_argument("--no-figures", action="store_true",
+                        help="skip the figures (fig05..fig13, comparison.png, metrics.md)")
     parser.add_argument("--write-parameter-docs", metavar="FILE", default=None,
                         help="write the Markdown parameter reference and exit")
     args = parser.parse_args(argv)
@@ -176,6 +180,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         json.dump(summaries, fh, indent=2, sort_keys=True)
     print()
     print(table)
+    if not args.no_figures:
+        from .report import report
+
+        print(f"figures and metrics (paper Figs. 5-13) -> {output}")
+        report([os.path.join(output, name) for name in runs], output, labels=list(runs),
+               log=lambda line: print("  " + line))
     return 0
 
 
