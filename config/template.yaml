@@ -113,6 +113,16 @@
     # Rewinder surface speed set point v_ref; W_rd = v_ref / r_r (eq. 28). Not in the paper: 1 m/s. [m/s] Allowed: [0, 100] m/s.
     setpoint.line_speed.values: [1.0]
     # ---- controller ------------------------------------------------------------
+    # 'smc': the cascaded sliding-mode controller of the paper (eqs. 26-40, 60-62, 70-72); 'pi': the conventional industrial baseline (cascaded PI with inertia, friction and tension feed-forward, anti-windup; core/pi_controller.py). Allowed: one of 'smc', 'pi'. Fixed for a run.
+    controller.type: "smc"
+    # PI baseline: tension loop proportional gain (a bandwidth; = k_T2 for a fair match). [1/s] Allowed: [0, 1e+06] 1/s.
+    controller.pi.kp_tension: 100.0
+    # PI baseline: tension loop integral gain (kp^2/4: critically damped). [1/s^2] Allowed: [0, 1e+09] 1/s^2.
+    controller.pi.ki_tension: 2500.0
+    # PI baseline: speed loops proportional gain (= k_u2 = k_r2). [1/s] Allowed: [0, 1e+06] 1/s.
+    controller.pi.kp_speed: 100.0
+    # PI baseline: speed loops integral gain (kp^2/4). [1/s^2] Allowed: [0, 1e+09] 1/s^2.
+    controller.pi.ki_speed: 2500.0
     # Switching function of the sliding-mode terms: 'sign' (eq. 33) or 'saturation' (boundary layer, the paper's Section 5 baseline). Allowed: one of 'sign', 'saturation'.
     controller.switching: "saturation"
     # Switching gain of the tension loop (eq. 32). [N/s] Allowed: [0, 1e+06] N/s.

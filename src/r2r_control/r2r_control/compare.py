@@ -33,6 +33,10 @@ PAPER_RUNS: Dict[str, Dict[str, str]] = {
     "hgdob": {"observer.type": "hgdob", "controller.switching": "saturation"},
     "fuzzy": {"observer.type": "fuzzy", "controller.switching": "saturation"},
 }
+#: The conventional industrial baseline (cascaded PI with feed-forward), run by default.
+BASELINE_RUNS: Dict[str, Dict[str, str]] = {
+    "pi": {"observer.type": "none", "controller.type": "pi"},
+}
 #: Extra runs for the chattering comparison (sgn of eq. 33).
 SIGN_RUNS: Dict[str, Dict[str, str]] = {
     "smc_sign": {"observer.type": "none", "controller.switching": "sign"},
@@ -137,6 +141,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                              "(default); inprocess: the same core in one process")
     parser.add_argument("--write-template", metavar="FILE", default=None,
                         help="write the commented parameter template and exit")
+    parser.add_argument("--no-pi", action="store_true",
+                        help="leave out the PI baseline run (controller.type: pi)")
     parser.add_argument("--no-figures", action="store_true",
                         help="skip the figures (fig05..fig13, comparison.png, metrics.md)")
     parser.add_argument("--write-parameter-docs", metavar="FILE", default=None,
@@ -167,6 +173,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
               "overwritten)", file=sys.stderr)
         return 2
     runs = dict(PAPER_RUNS)
+    if not args.no_pi:
+        runs.update(BASELINE_RUNS)
     if args.with_sign:
         runs.update(SIGN_RUNS)
     print(f"{args.backend} comparison ({', '.join(param_files)}): {params['loop.duration']:g} s "

@@ -300,6 +300,21 @@ SETPOINT_PARAMS: Tuple[ParamSpec, ...] = (
 )
 
 CONTROLLER_PARAMS: Tuple[ParamSpec, ...] = (
+    ParamSpec("controller.type", STRING, "smc", "-",
+              "'smc': the cascaded sliding-mode controller of the paper (eqs. 26-40, 60-62, "
+              "70-72); 'pi': the conventional industrial baseline (cascaded PI with inertia, "
+              "friction and tension feed-forward, anti-windup; core/pi_controller.py).",
+              choices=("smc", "pi")),
+    _d("controller.pi.kp_tension", 100.0, "1/s",
+       "PI baseline: tension loop proportional gain (a bandwidth; = k_T2 for a fair match).",
+       0.0, 1e6, runtime=True),
+    _d("controller.pi.ki_tension", 2500.0, "1/s^2",
+       "PI baseline: tension loop integral gain (kp^2/4: critically damped).", 0.0, 1e9,
+       runtime=True),
+    _d("controller.pi.kp_speed", 100.0, "1/s",
+       "PI baseline: speed loops proportional gain (= k_u2 = k_r2).", 0.0, 1e6, runtime=True),
+    _d("controller.pi.ki_speed", 2500.0, "1/s^2",
+       "PI baseline: speed loops integral gain (kp^2/4).", 0.0, 1e9, runtime=True),
     ParamSpec("controller.switching", STRING, "saturation", "-",
               "Switching function of the sliding-mode terms: 'sign' (eq. 33) or 'saturation' "
               "(boundary layer, the paper's Section 5 baseline).", choices=("sign", "saturation"),

@@ -21,7 +21,8 @@ from typing import Any, Dict, Mapping, Optional
 import numpy as np
 
 from . import parameters as P
-from .controller import INTERNAL_LABELS, CascadedSMC, ControlOutput
+from .controller import INTERNAL_LABELS, ControlOutput
+from .pi_controller import make_controller
 from .metrics import summarize
 from .observers import ESTIMATE_LABELS, Surfaces, make_observer
 from .plant import Measurement, Plant, PlantConfig, Truth
@@ -74,7 +75,9 @@ class SimulationResult:
 
 
 def run_label(params: Mapping[str, Any]) -> str:
-    """Short name of a run: ``<observer>-<switching>``, e.g. ``hgdob-sign``."""
+    """Short name of a run: ``<observer>-<switching>``, e.g. ``hgdob-sign`` (``pi``)."""
+    if params.get("controller.type") == "pi":
+        return "pi"
     return f"{params['observer.type']}-{params['controller.switching']}"
 
 
@@ -99,7 +102,7 @@ def simulate(params: Optional[Mapping[str, Any]] = None, **overrides: Any) -> Si
 
     plant = Plant(PlantConfig.from_flat(flat))
     observer = make_observer(flat)
-    controller = CascadedSMC.from_flat(flat)
+    controller = make_controller(flat)
     lim_u = controller._lim_u
     lim_r = controller._lim_r
 

@@ -1,0 +1,156 @@
+"""Conventional industrial baseline: cascaded PI with feed-forward (no ROS import).
+
+What a drive engineer would commission on a line today, to compare the SMC family with:
+
+* **Rewinder** (line speed master): speed PI on omega_r around W_rd = v_ref / r_r, with
+  feed-forward of the tension torque (load cell), the friction, the inertia times the
+  reference acceleration and the omega^2 dJ/dt term of eq. 19:
+  ``M_r = r_r T + b_r w_r + a w rho r_r^3 w_r^2 + J_r (dW_rd + kp_s e_r + ki_s int e_r)``,
+  ``e_r = W_rd - omega_r``.
+* **Unwinder** (tension): a tension PI trims the unwinder speed reference around the
+  equilibrium speed of eq. 1,
+  ``W_ud = v_r (E S - T_d) / ((E S - T_in) r_u) + (kp_T S_T + ki_T int S_T) / (E S r_u / L)``,
+  (faster unwinding lowers the tension; dividing by the tension gain E S r_u / L makes
+  kp_T a bandwidth in 1/s), and a speed PI with the same feed-forward as the rewinder:
+  ``M_u = r_u T - b_u w_u + a w rho r_u^3 w_u^2 - J_u (dW_ud + kp_s e_u + ki_s int e_u)``.
+* **Torque limits with anti-windup**: an integrator is frozen while its drive saturates
+  (conditional integration).
+
+Fair tuning (defaults): the proportional gains equal the SMC's linear gains
+(kp = k_T2 = k_u2 = k_r2 = 100 1/s) and the integral gains place a critically damped
+double pole, ki = kp^2 / 4 = 2500 1/s^2.  The output is a
+:class:`~r2r_control.core.controller.ControlOutput` (S_* = tracking errors,
+W_ud/W_rd = speed references) so that every tool reads PI runs like SMC runs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping, Optional
+
+from .controller import ControlOutput
+from .model import R2RModel, R2RParameters
+from .observers import DisturbanceEstimate
+from .plant import Measurement, sample_period
+from .safety import SafetyLimits, SafetySupervisor
+from .signals import PiecewiseLinear
+
+
+@dataclass
+class PIGains:
+    """Gains of the PI baseline (1/s and 1/s^2)."""
+
+    kp_tension: float = 100.0
+    ki_tension: float = 2500.0
+    kp_speed: float = 100.0
+    ki_speed: float = 2500.0
+
+    @classmethod
+    def from_flat(cls, params: Mapping[str, Any]) -> "PIGains":
+        g = "controller.pi."
+        return cls(params[g + "kp_tension"], params[g + "ki_tension"],
+                   params[g + "kp_speed"], params[g + "ki_speed"])
+
+
+class PIController:
+    """Cascaded PI tension/speed control with feed-forward and anti-windup.
+
+    Same interface as :class:`~r2r_control.core.controller.CascadedSMC`: ``compute(m,
+    estimate)`` (the estimate is ignored: the baseline has no observer).
+    """
+
+    def __init__(self, nominal: R2RParameters, gains: PIGains, tension_ref: PiecewiseLinear,
+                 line_speed_ref: PiecewiseLinear, period: float,
+                 safety: Optional[SafetySupervisor] = None):
+        self.model = R2RModel(nominal)
+        self.params = nominal
+        self.gains = gains
+        self.tension_ref = tension_ref
+        self.line_speed_ref = line_speed_ref
+        self.period = float(period)
+        self.safety = safety
+        self._lim_u = nominal.unwinder.torque_limit
+        self._lim_r = nominal.rewinder.torque_limit
+        self._es = nominal.web.stiffness
+        self._L = nominal.web.span_length
+        self._T_in = nominal.web.entry_tension
+        self._awr = nominal.web.thickness * nominal.web.width * nominal.web.density
+        self._i_T = self._i_u = self._i_r = 0.0
+        self._last_torques = (0.0, 0.0)
+
+    @classmethod
+    def from_flat(cls, params: Mapping[str, Any]) -> "PIController":
+        period = sample_period(params["loop.rate_hz"])
+        safety = None
+        if "safety.slack_tension" in params:
+            safety = SafetySupervisor(SafetyLimits.from_flat(params), period)
+        return cls(R2RParameters.from_flat(params), PIGains.from_flat(params),
+                   PiecewiseLinear(params["setpoint.tension.times"],
+                                   params["setpoint.tension.values"]),
+                   PiecewiseLinear(params["setpoint.line_speed.times"],
+                                   params["setpoint.line_speed.values"]), period, safety)
+
+    def compute(self, m: Measurement,
+                estimate: Optional[DisturbanceEstimate] = None) -> ControlOutput:
+        g, h = self.gains, self.period
+        T, w_u, w_r = m.tension, m.omega_u, m.omega_r
+        r_u, r_r = self.model.radii(m.theta_u, m.theta_r)
+        dr_u, dr_r = self.model.radius_rates(w_u, w_r)
+        J_u, J_r = self.model.inertias(r_u, r_r)
+        b_u, b_r = self.params.unwinder.friction, self.params.rewinder.friction
+        T_ref, _ = self.tension_ref.value_and_slope(m.t)
+        v_ref, dv_ref = self.line_speed_ref.value_and_slope(m.t)
+
+        # rewinder: speed PI with feed-forward
+        W_rd = v_ref / r_r
+        dW_rd = dv_ref / r_r - v_ref * dr_r / (r_r * r_r)
+        e_r = W_rd - w_r
+        ff_r = r_r * T + b_r * w_r + self._awr * r_r ** 3 * w_r * w_r
+        M_r_raw = ff_r + J_r * (dW_rd + g.kp_speed * e_r + g.ki_speed * self._i_r)
+        M_r = min(max(M_r_raw, -self._lim_r), self._lim_r)
+
+        # unwinder: tension PI trims the speed reference around the equilibrium of eq. 1
+        S_T = T - T_ref
+        gain_T = self._es * r_u / self._L          # |d(dT/dt)/d omega_u|
+        ratio = (self._es - T_ref) / (self._es - self._T_in)
+        v_u_eq = w_r * r_r * ratio
+        W_ud = v_u_eq / r_u + (g.kp_tension * S_T + g.ki_tension * self._i_T) / gain_T
+        # reference rate: the equilibrium part follows the line speed set point and the
+        # radius (acceleration feed-forward); the PI trim is slow
+        dW_ud = dv_ref * ratio / r_u - v_u_eq * dr_u / (r_u * r_u)
+        e_u = W_ud - w_u
+        ff_u = r_u * T - b_u * w_u + self._awr * r_u ** 3 * w_u * w_u
+        M_u_raw = ff_u - J_u * (dW_ud + g.kp_speed * e_u + g.ki_speed * self._i_u)
+        M_u = min(max(M_u_raw, -self._lim_u), self._lim_u)
+
+        # integrators with anti-windup (frozen while the drive saturates)
+        if M_r == M_r_raw:
+            self._i_r += h * e_r
+        if M_u == M_u_raw:
+            self._i_u += h * e_u
+            self._i_T += h * S_T
+
+        safe = 0.0
+        if self.safety is not None:
+            self.safety.observe(m.t, T)
+            if self.safety.safe:
+                M_u, M_r = self.safety.ramp(self._last_torques)
+                safe = 1.0
+        if not (math.isfinite(M_u) and math.isfinite(M_r)):
+            raise FloatingPointError(f"PI controller produced a non-finite torque at t = {m.t}")
+        self._last_torques = (M_u, M_r)
+        return ControlOutput(m.t, M_u, M_r, S_T, w_u - W_ud, w_r - W_rd, W_ud, dW_ud, W_rd,
+                             dW_rd, T_ref, v_ref, M_u_raw, M_r_raw, safe)
+
+
+def make_controller(params: Mapping[str, Any]):
+    """The controller selected by ``controller.type``: the cascaded SMC or the PI baseline."""
+    from .controller import CascadedSMC
+
+    kind = params.get("controller.type", "smc")
+    if kind == "pi":
+        return PIController.from_flat(params)
+    if kind == "smc":
+        return CascadedSMC.from_flat(params)
+    raise ValueError(f"unknown controller type {kind!r} (expected smc or pi)")
