@@ -182,7 +182,7 @@ def test_rosbags_reader_sees_types_counts_qos(tmp_path):
         }
     ]
     assert qos["/r2r/measurement"][0]["durability"] == "volatile"
-    assert qos["/r2r/measurement"][0]["depth"] == 10
+    assert qos["/r2r/measurement"][0]["depth"] == 10000
     summary = bagio.bag_summary(bag)
     assert summary["topics"]["/r2r/run_parameters"]["qos"][0]["durability"] == "transient_local"
     assert summary["message_count"] == 201 and summary["storage"] == "mcap"

@@ -193,7 +193,7 @@ _INFINITE = QosTime(9223372036, 854775807)
 
 QOS_CONTROL = Qos(
     QosHistory.KEEP_LAST,
-    10,
+    10000,
     QosReliability.RELIABLE,
     QosDurability.VOLATILE,
     _INFINITE,
@@ -202,7 +202,8 @@ QOS_CONTROL = Qos(
     _INFINITE,
     False,
 )
-"""Offered QoS of the control topics: reliable, volatile, keep_last depth 10.
+"""Offered QoS of the control topics: reliable, volatile, keep_last depth 10000 (the
+publishers' deep history, ``ros.node_runtime.QOS_PUBLISH``).
 
 In ``metadata.yaml`` (version 9, as Jazzy) it is written as a list of maps with
 string enums (``history: keep_last``, ``reliability: reliable``,
@@ -1189,10 +1190,13 @@ def _open_reader(path: PathLike) -> Tuple[Path, Reader]:
 
 def _explain_open_error(p: Path, exc: BaseException) -> str:
     text = str(exc) or type(exc).__name__
+    if "File magic is invalid" in text:  # the start magic: not a truncation, not recoverable
+        return f"not an MCAP file: it does not start with the MCAP magic ({text})"
     if "magic" in text or "Truncated" in text or "footer" in text.lower():
+        folder = p if p.is_dir() else p.parent  # recover_bag works on the bag directory
         return (
             f"storage file is truncated or unfinished ({text}); "
-            f"recover_bag({str(p)!r}) rebuilds a readable bag from the complete chunks"
+            f"recover_bag({str(folder)!r}) rebuilds a readable bag from the complete chunks"
         )
     return f"cannot be opened by rosbags: {text}"
 

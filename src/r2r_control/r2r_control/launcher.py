@@ -132,9 +132,12 @@ def run_stack(param_files: Sequence[str], bag_path: Optional[str] = None, *,
                 node_overrides["recorder.bag_path"] = os.path.abspath(bag_path)
             out = open(os.path.join(log_dir, f"{node}.log"), "wb")
             files.append(out)
+            # own process group: a Ctrl-C in the terminal reaches only the launcher, which
+            # passes exactly one SIGINT on to each node
             procs[node] = subprocess.Popen(node_command(node, param_files, node_overrides),
                                            stdout=out, stderr=subprocess.STDOUT,
-                                           env=env if env is not None else os.environ.copy())
+                                           env=env if env is not None else os.environ.copy(),
+                                           process_group=0)
         log(f"started {', '.join(f'{n} (pid {p.pid})' for n, p in procs.items())}; "
             f"logs in {log_dir}")
         while any(p.poll() is None for p in procs.values()):
@@ -169,8 +172,6 @@ def run_stack(param_files: Sequence[str], bag_path: Optional[str] = None, *,
             tail = open(os.path.join(log_dir, f"{n}.log"), "rb").read()[-2000:]
             log(f"--- {n} exited {codes[n]}; last lines of its log:\n"
                 + tail.decode("utf-8", "replace"))
-    if interrupted:
-        result.failed = result.failed or []
     return result
 
 

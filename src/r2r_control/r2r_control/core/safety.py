@@ -106,11 +106,17 @@ class SafetySupervisor:
         self.reason = None
         self._torques = None
 
-    def ramp(self, last_torques: Tuple[float, float]) -> Tuple[float, float]:
-        """Torques of the safe action at this sample: one ramp step towards zero."""
+    def ramp(self, last_torques: Tuple[float, float],
+             dt: Optional[float] = None) -> Tuple[float, float]:
+        """Torques of the safe action at this sample: one ramp step towards zero.
+
+        The step is ``torque_ramp * dt``; ``dt`` defaults to the sample period (one call per
+        sample).  A caller driven by a wall-clock timer passes the time since its previous
+        call, so that a late or skipped timer tick does not slow the ramp down.
+        """
         if self._torques is None:
             self._torques = last_torques
-        step = self.limits.torque_ramp * self.period
+        step = self.limits.torque_ramp * (self.period if dt is None else max(0.0, dt))
 
         def towards_zero(m: float) -> float:
             return 0.0 if abs(m) <= step else m - math.copysign(step, m)

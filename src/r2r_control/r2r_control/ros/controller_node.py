@@ -27,13 +27,14 @@ from sensor_msgs.msg import JointState
 
 from r2r_control import topics
 from r2r_control.core.controller import CascadedSMC, SMCGains
+from r2r_control.core.pi_controller import PIController, PIGains, make_controller
 from r2r_control.core.observers import ZERO_ESTIMATE
 from r2r_control.core.parameters import node_table
 from r2r_control.core.signals import PiecewiseLinear
 from r2r_control.core.safety import SafetyLimits, check_measurement
 from r2r_control.ros.messages import (BadMessage, Diagnostics, command_msg, estimate_from_msg,
                                       internals_msg, measurement_from_msg, stamp_of)
-from r2r_control.ros.node_runtime import QOS_CONTROL, StackNode, run_node
+from r2r_control.ros.node_runtime import QOS_CONTROL, QOS_PUBLISH, StackNode, run_node
 from r2r_control.ros.param_table import ParameterGuard, declare_table
 from r2r_control.ros.status import StatusFollower
 
@@ -46,11 +47,11 @@ class ControllerNode(StackNode):
         self.specs = node_table("controller")
         self.params: Dict[str, Any] = declare_table(self, self.specs)
         self.guard = ParameterGuard(self, self.specs, self._on_params, self.params)
-        self.smc = CascadedSMC.from_flat(self.params)
+        self.smc = make_controller(self.params)      # CascadedSMC or the PI baseline
         self.lockstep = self.params["loop.mode"] == "lockstep"
 
-        self.pub_cmd = self.create_publisher(JointState, topics.COMMAND, QOS_CONTROL)
-        self.pub_int = self.create_publisher(JointState, topics.INTERNALS, QOS_CONTROL)
+        self.pub_cmd = self.create_publisher(JointState, topics.COMMAND, QOS_PUBLISH)
+        self.pub_int = self.create_publisher(JointState, topics.INTERNALS, QOS_PUBLISH)
         sub_est = self.create_subscription(JointState, topics.ESTIMATE, self._on_estimate,
                                            QOS_CONTROL)
         self.status = StatusFollower(
@@ -63,6 +64,7 @@ class ControllerNode(StackNode):
         self.limits = SafetyLimits.from_flat(self.params)
         self.diag = Diagnostics(self, "controller")
         self._stale = False
+        self._ramp_wall: Optional[float] = None     # wall time of the last stale ramp step
         self._last_meas_wall: Optional[float] = None
         self._compensating = True
         self._pending = None                # (stamp, Measurement, wall time received)
@@ -77,7 +79,8 @@ class ControllerNode(StackNode):
                 self.smc.safety.period if self.smc.safety else 0.001, self._check_stale,
                 clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
-            f"controller ready: switching {self.params['controller.switching']}, "
+            f"controller ready: {self.params['controller.type']}, "
+            f"switching {self.params['controller.switching']}, "
             f"observer {'used' if self.params['controller.use_observer'] else 'not used'}, "
             f"{self.params['loop.mode']}")
 
@@ -93,8 +96,11 @@ class ControllerNode(StackNode):
             self.limits = SafetyLimits.from_flat(p)
             if self.smc.safety is not None:
                 self.smc.safety.limits = self.limits
-        if any(k.startswith("controller.k_") or k.startswith("controller.boundary")
-               or k == "controller.switching" for k in changed):
+        if isinstance(self.smc, PIController):
+            if any(k.startswith("controller.pi.") for k in changed):
+                self.smc.gains = PIGains.from_flat(p)
+        elif any(k.startswith("controller.k_") or k.startswith("controller.boundary")
+                 or k == "controller.switching" for k in changed):
             self.smc.gains = SMCGains.from_flat(p)
         if any(k.startswith("setpoint.tension") for k in changed):
             self.smc.tension_ref = PiecewiseLinear(p["setpoint.tension.times"],
@@ -212,15 +218,21 @@ class ControllerNode(StackNode):
         age = time.perf_counter() - self._last_meas_wall
         if age < self.params["safety.measurement_timeout"]:
             return
+        now = time.perf_counter()
         if not self._stale:
             self._stale = True
+            self._ramp_wall = None
             self.diag.bump("stale_events")
             self.get_logger().error(f"no measurement for {age:.3g} s: safe action (torques "
                                     "ramped to zero) until measurements return")
             if self.smc.safety is not None:
                 self.smc.safety.enter("measurements stale")
         if self.smc.safety is not None:
-            m_u, m_r = self.smc.safety.ramp(self.smc._last_torques)
+            # wall-clock ramp: a late timer tick (loaded machine) takes a longer step, so
+            # the torques fall at safety.torque_ramp N m/s whatever rate the timer achieves
+            dt = None if self._ramp_wall is None else now - self._ramp_wall
+            self._ramp_wall = now
+            m_u, m_r = self.smc.safety.ramp(self.smc._last_torques, dt)
             self.smc._last_torques = (m_u, m_r)
             stamp = self._last_stamp or 0
             self.pub_cmd.publish(command_msg(stamp, m_u, m_r))

@@ -24,6 +24,7 @@ Exit status of :func:`run_node`:
 from __future__ import annotations
 
 import array
+import signal
 import time
 import traceback
 import warnings
@@ -48,7 +49,7 @@ except ImportError:  # pragma: no cover - older rclpy
     _EventsExecutor = None
 
 __all__ = [
-    "QOS_CONTROL", "QOS_LATCHED", "StackNode", "make_executor", "run_node",
+    "QOS_CONTROL", "QOS_PUBLISH", "QOS_LATCHED", "StackNode", "make_executor", "run_node",
     "make_joint_state", "stamp_to_ns", "ns_to_stamp", "labeled_vector", "read_labeled",
     "EVENTS_EXECUTOR_AVAILABLE",
 ]
@@ -69,6 +70,18 @@ QOS_CONTROL = QoSProfile(
     durability=DurabilityPolicy.VOLATILE,
     history=HistoryPolicy.KEEP_LAST,
     depth=10,
+)
+
+#: Publishers of the recorded signal topics: same as QOS_CONTROL but a deep history, so
+#: that a recorder that falls behind for a moment (a loaded machine) still gets every
+#: sample from the writer's history instead of losing it (a reliable KEEP_LAST writer
+#: overwrites what a slow reader has not acknowledged).  10 000 samples = 10 s at 1 kHz,
+#: a few MB per topic.  Depth does not affect QoS compatibility.
+QOS_PUBLISH = QoSProfile(
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10000,
 )
 
 #: Latched topics (configuration, run status, final results): the last sample is delivered
@@ -224,6 +237,21 @@ def run_node(node_class: Callable[..., Node], args: Optional[Sequence[str]] = No
                 "unhandled exception:\n" + traceback.format_exc())
             status = 1
     finally:
+        # Stopping now: a further SIGINT must not abort the teardown with a
+        # KeyboardInterrupt (the recorder finishes its bag in destroy_node(); a second
+        # SIGINT there left an unreadable bag).  Ctrl-C in a terminal reaches every process
+        # of the launcher's group and the launcher forwards one more SIGINT within
+        # milliseconds.  SIGINT stays ignored until the process exits (run_node is the
+        # body of main()); SIGKILL still ends a teardown that hangs.  signal.signal() runs
+        # the Python handler of a SIGINT that is already pending, hence the retry.
+        while True:
+            try:
+                signal.signal(signal.SIGINT, signal.SIG_IGN)
+                break
+            except KeyboardInterrupt:
+                continue
+            except ValueError:  # pragma: no cover - not the main thread
+                break
         if ex is not None:
             try:
                 ex.shutdown()

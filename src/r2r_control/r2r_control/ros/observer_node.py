@@ -29,7 +29,8 @@ from r2r_control.core.safety import SafetyLimits, check_measurement
 from r2r_control.ros.messages import (BadMessage, Diagnostics, estimate_msg,
                                       measurement_from_msg, surfaces_from_internals,
                                       stamp_of)
-from r2r_control.ros.node_runtime import QOS_CONTROL, QOS_LATCHED, StackNode, run_node
+from r2r_control.ros.node_runtime import (QOS_CONTROL, QOS_LATCHED, QOS_PUBLISH, StackNode,
+                                          run_node)
 from r2r_control.ros.param_table import ParameterGuard, declare_table
 from r2r_control.ros.status import StatusFollower
 
@@ -48,7 +49,7 @@ class ObserverNode(StackNode):
         self.lim_u = self.params["unwinder.torque_limit"]
         self.lim_r = self.params["rewinder.torque_limit"]
 
-        self.pub_est = self.create_publisher(JointState, topics.ESTIMATE, QOS_CONTROL)
+        self.pub_est = self.create_publisher(JointState, topics.ESTIMATE, QOS_PUBLISH)
         needed = []
         if self.kind == "fuzzy":
             needed.append(self.create_subscription(JointState, topics.INTERNALS,

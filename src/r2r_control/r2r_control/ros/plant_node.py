@@ -32,7 +32,8 @@ from r2r_control.core.plant import Plant, PlantConfig
 from r2r_control.core.signals import Sinusoid
 from r2r_control.ros.messages import (BadMessage, Diagnostics, command_from_msg,
                                       measurement_msg, truth_msg)
-from r2r_control.ros.node_runtime import (QOS_CONTROL, QOS_LATCHED, StackNode, ns_to_stamp,
+from r2r_control.ros.node_runtime import (QOS_CONTROL, QOS_LATCHED, QOS_PUBLISH, StackNode,
+                                          ns_to_stamp,
                                           run_node)
 from r2r_control.ros.param_table import ParameterGuard, declare_table
 
@@ -61,10 +62,10 @@ class PlantNode(StackNode):
         self.period = self.plant.config.period
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
 
-        self.pub_meas = self.create_publisher(JointState, topics.MEASUREMENT, QOS_CONTROL)
-        self.pub_truth = self.create_publisher(JointState, topics.TRUTH, QOS_CONTROL)
+        self.pub_meas = self.create_publisher(JointState, topics.MEASUREMENT, QOS_PUBLISH)
+        self.pub_truth = self.create_publisher(JointState, topics.TRUTH, QOS_PUBLISH)
         self.pub_status = self.create_publisher(String, topics.STATUS, QOS_LATCHED)
-        self.pub_clock = (self.create_publisher(ClockMsg, topics.CLOCK, QOS_CONTROL)
+        self.pub_clock = (self.create_publisher(ClockMsg, topics.CLOCK, QOS_PUBLISH)
                           if self.mode == "lockstep" else None)
         self.create_subscription(JointState, topics.COMMAND, self._on_command, QOS_CONTROL)
 
@@ -115,18 +116,24 @@ class PlantNode(StackNode):
         need = self.params["plant.wait_for_subscribers"]
         if self.pub_meas.get_subscription_count() < need:
             return
-        if need > 0 and self.count_publishers(topics.COMMAND) < 1:
+        commanders = self.count_publishers(topics.COMMAND)
+        if need > 0 and commanders < 1:
+            return
+        if commanders > 1:
+            # a stray controller in the same ROS domain would silently join the loop
+            self.get_logger().error(
+                f"{commanders} publishers of {topics.COMMAND}: a second controller is in this "
+                "ROS domain; not starting until only one is left", throttle_duration_sec=5.0)
             return
         self._start_timer.cancel()
         self.state = "running"
         self._start_wall = time.perf_counter()
         self._publish_sample()
         self._publish_status()
-        if self.mode == "lockstep":
-            self._watch_timer = self.create_timer(self.params["plant.resend_period"],
-                                                  self._watchdog, clock=self.steady)
-        else:
-            self._tick_timer = self.create_timer(self.period, self._tick, clock=self.steady)
+        self._watch_timer = self.create_timer(self.params["plant.resend_period"],
+                                              self._watchdog, clock=self.steady)
+        # real time: the clock starts with the first command (for sample 0), so that a slow
+        # start-up does not leave the drives at zero torque for the first samples
 
     # -- publishing ---------------------------------------------------------------------------
     def _publish_sample(self) -> None:
@@ -138,13 +145,15 @@ class PlantNode(StackNode):
         else:
             self.pub_meas.publish(measurement_msg(m, stamp))
         self.pub_truth.publish(truth_msg(stamp, self.plant.truth()))
-        if len(self.plant.events) > self._events_seen:
+        web_event = len(self.plant.events) > self._events_seen
+        if web_event:
             for t, text in self.plant.events[self._events_seen:]:
                 self.get_logger().error(text)
             self._events_seen = len(self.plant.events)
             self.diag.set("web_broken", 1.0 if self.plant.broken else 0.0)
             self._publish_status()
-        self.diag.publish_if_changed(stamp)
+        # a web event goes out at once, stamped with its sample (not up to 0.1 s later)
+        self.diag.publish_if_changed(stamp, force=web_event)
         k = self.plant.step_index
         if self.pub_clock is not None and k % self.params["plant.clock_divider"] == 0:
             self.pub_clock.publish(ClockMsg(clock=ns_to_stamp(stamp)))
@@ -188,6 +197,10 @@ class PlantNode(StackNode):
             if stamp == self.plant.t_ns:
                 self._latencies.append(now - self._published_wall)
             self._command, self._command_stamp, self._command_wall = (m_u, m_r), stamp, now
+            if self._tick_timer is None and stamp == 0:
+                self._watch_timer.cancel()
+                self._start_wall = now
+                self._tick_timer = self.create_timer(self.period, self._tick, clock=self.steady)
             return
         if stamp != self.plant.t_ns:
             self.diag.bump("ignored_commands")  # a duplicate or an answer to a re-sent sample

@@ -39,7 +39,7 @@ from r2r_control import topics
 from r2r_control.bagio import BagError, BagWriter
 from r2r_control.core.parameters import ParameterError, node_table
 from r2r_control.ros.node_runtime import QOS_LATCHED, StackNode, run_node
-from r2r_control.ros.param_table import declare_table
+from r2r_control.ros.param_table import ParameterGuard, declare_table
 from r2r_control.ros.status import END_STATES, parse_status
 
 #: Deep reliable queues: the recorder must never lose a sample, even when it falls behind
@@ -67,6 +67,9 @@ class RecorderNode(StackNode):
         super().__init__(node_name)
         self.specs = node_table("recorder")
         self.params: Dict[str, Any] = declare_table(self, self.specs)
+        # run-time sets are checked against the same table as in the other nodes (without
+        # it rclpy alone accepts e.g. controller.k_T2 = 0 or an eps the rate cannot use)
+        self.guard = ParameterGuard(self, self.specs, None, self.params)
         p = self.params
         self.path = p["recorder.bag_path"] or default_bag_path()
         self.writer: Optional[BagWriter] = None
@@ -160,12 +163,14 @@ class RecorderNode(StackNode):
         timed_out = now - self._end_wall >= self.params["recorder.finish_timeout"]
         if (complete and quiet) or timed_out:
             self._finish_timer.cancel()
-            if timed_out and not complete:
-                self.get_logger().warn(
-                    f"closing the bag with {self.counts[topics.MEASUREMENT]} of {expected} "
-                    "measurements (finish timeout)")
             self.close()
-            self.request_shutdown(0, f"bag {self.path} closed")
+            if timed_out and not complete:
+                # the bag is readable but misses samples: say so and fail the run (exit 3)
+                self.request_shutdown(
+                    3, f"bag {self.path} is INCOMPLETE: {self.counts[topics.MEASUREMENT]} of "
+                       f"{expected} measurements arrived within recorder.finish_timeout")
+            else:
+                self.request_shutdown(0, f"bag {self.path} closed")
 
     def close(self) -> None:
         """Finish the bag (idempotent)."""

@@ -1,0 +1,96 @@
+"""The node stack in real time at the default 1 kHz for ~3 s (wall clock).
+
+The plant's final status reports the achieved rate, the late-command fraction and the
+state-to-command latency: they are printed (measurements of this machine), not judged.
+Only what must hold is asserted: the run completes and is recorded, the counts fit the
+achieved rate, and the tension stays bounded.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from helpers import stack_common as S
+
+from r2r_control import analysis, bagio, topics
+from r2r_control.core.plant import PlantConfig
+from r2r_control.launcher import run_stack
+
+DURATION = 3.0
+CASE = "hgdob"
+REPORT_KEYS = ("achieved_rate_hz", "late_fraction", "latency_p50_ms", "latency_p99_ms")
+
+
+@pytest.fixture(scope="module")
+def rt_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("realtime")
+    files = S.param_files(CASE)
+    result = run_stack(files, str(root / "bag"), overrides={"loop.duration": repr(DURATION)},
+                       mode="realtime", timeout=120.0, log_dir=str(root / "logs"),
+                       env=S.stack_env(), log=print)
+    params = S.merged_params(files, **{"loop.duration": DURATION, "loop.mode": "realtime"})
+    return result, str(root / "bag"), params
+
+
+def test_realtime_run_ok(rt_run):
+    result, bag, params = rt_run
+    assert params["loop.rate_hz"] == 1000.0          # the default rate
+    assert result.ok, (result.returncodes, S.logs_text(result.log_dir))
+    assert result.returncodes == {n: 0 for n in S.NODES}
+    summary = bagio.bag_summary(bag)
+    assert summary["message_count"] > 0
+    assert bagio.read_run_parameters(bag)["loop.mode"] == "realtime"
+
+
+def _final_status(bag):
+    statuses = bagio.read_strings(bag, topics.STATUS)
+    assert statuses, "no /r2r/status in the bag"
+    return json.loads(statuses[-1][1])
+
+
+def test_realtime_report(rt_run):
+    result, bag, params = rt_run
+    status = _final_status(bag)
+    report = {k: status.get(k) for k in REPORT_KEYS}
+    print(f"[realtime] {params['loop.rate_hz']:g} Hz for {DURATION:g} s on this machine: "
+          + ", ".join(f"{k} = {v:.4g}" for k, v in report.items())
+          + f", stale_steps = {status.get('stale_steps')}, wall {result.wall_time:.1f} s")
+    assert status["state"] == "finished" and status["mode"] == "realtime", status
+    assert all(isinstance(v, (int, float)) for v in report.values()), status
+    rate = report["achieved_rate_hz"]
+    assert rate > 0
+    assert 0.0 <= report["late_fraction"] <= 1.0
+    assert 0.0 <= report["latency_p50_ms"] <= report["latency_p99_ms"]
+    # the samples the plant made are those of the achieved rate over the run
+    n = len(bagio.read_bag(bag, [topics.MEASUREMENT])[topics.MEASUREMENT])
+    assert n == status["samples"]
+    assert 0.25 <= n / (rate * DURATION) <= 4.0, (n, rate)
+
+
+def test_realtime_recorded_completely(rt_run):
+    _, bag, params = rt_run
+    status = _final_status(bag)
+    data = bagio.read_bag(bag)
+    period_ns = PlantConfig.from_flat(params).period_ns
+    # sample stamps are sample times in real time too; nothing lost by the recorder
+    S.assert_stamps_contiguous(data, topics.MEASUREMENT, period_ns, status["samples"])
+    S.assert_stamps_contiguous(data, topics.TRUTH, period_ns, status["samples"])
+    for topic in (topics.COMMAND, topics.ESTIMATE, topics.INTERNALS):
+        stamps = data[topic].stamp_ns
+        assert len(stamps) > 0.5 * status["samples"], topic
+        assert np.all(np.diff(stamps) > 0), f"{topic}: duplicate or reordered stamps"
+        assert np.all(np.isin(stamps, data[topics.MEASUREMENT].stamp_ns)), topic
+
+
+def test_realtime_tension_bounded(rt_run):
+    _, bag, params = rt_run
+    res = analysis.load_run(bag)
+    setpoint = params["setpoint.tension.values"][0]
+    m = res.t >= 0.5
+    tension = res.measurement["tension"][m]
+    err = tension - setpoint
+    print(f"[realtime] tension after 0.5 s: min {tension.min():.4f} N, max {tension.max():.4f} "
+          f"N, RMS error {np.sqrt(np.mean(err ** 2)):.3g} N")
+    assert np.all(np.isfinite(tension))
+    assert np.all(tension > 0.0) and np.all(tension < 2.0 * setpoint)
