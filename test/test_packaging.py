@@ -65,7 +65,8 @@ def _setup_py_version():
 
 
 CONSOLE_SCRIPTS = _console_scripts()
-EXPECTED_SCRIPTS = {'plant', 'observer', 'controller', 'recorder', 'compare'}
+EXPECTED_SCRIPTS = {'plant', 'observer', 'controller', 'recorder', 'compare', 'run_stack',
+                    'report', 'replay', 'bench', 'sweep'}
 
 
 def _colcon():

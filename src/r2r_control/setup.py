@@ -48,7 +48,11 @@ setup(
             'controller = r2r_control.ros.controller_node:main',
             'recorder = r2r_control.ros.recorder_node:main',
             'compare = r2r_control.compare:main',
+            'report = r2r_control.report:main',
+            'replay = r2r_control.ros.replay_node:main',
             'run_stack = r2r_control.launcher:main',
+            'bench = r2r_control.bench:main',
+            'sweep = r2r_control.sweep:main',
         ],
     },
 )

@@ -1,0 +1,862 @@
+"""Batch of in-process runs: a gain sweep over a grid, or Monte Carlo over plant mismatch.
+
+Usage::
+
+    # 3 x 2 gain grid over the paper scenario with the HGDOB
+    python -m r2r_control.sweep --params-file config/paper_scenario.yaml \\
+        --params-file config/paper_hgdob.yaml \\
+        --grid controller.k_T2=50,100,200 --grid controller.k_u2=50,100
+
+    # 100 runs with random inertia / friction mismatch (reproducible with --seed)
+    python -m r2r_control.sweep --monte-carlo 100 --seed 1 \\
+        --vary plant.mismatch.inertia_scale=0.8:1.2 \\
+        --vary plant.mismatch.friction_scale=0.5:2
+
+    # both: every grid point against the same 20 mismatch samples; the best gains are
+    # those with the lowest mean objective over the samples
+    python -m r2r_control.sweep --grid controller.k_T2=50,100,200 \\
+        --monte-carlo 20 --vary plant.mismatch.inertia_scale=0.8:1.2
+
+Options: ``--set NAME=VALUE`` fixes a parameter for every run, ``--duration S`` is
+short for ``--set loop.duration=S``; ``--objective METRIC`` (default ``tension_rms``)
+is minimised; ``--workers N`` (default: every local core) and ``--scheduler`` choose
+where the runs go:
+
+* default: ``concurrent.futures.ProcessPoolExecutor`` with N local worker processes;
+* ``--scheduler dask-local``: a ``dask.distributed.LocalCluster`` of N worker processes;
+* ``--scheduler tcp://host:8786``: an existing Dask cluster (``Client(address)``); its
+  workers must be able to ``import r2r_control`` (same package version).
+
+Both Dask variants use ``Client.get_executor()``, a ``concurrent.futures`` executor, so
+the runs are submitted by the same code path as the local pool.  Dask is optional
+(imported only for ``--scheduler``; ``pip install dask distributed``).
+
+Grid values: ``NAME=v1,v2,...`` or, for a number, ``NAME=start:stop:count`` (evenly
+spaced, both ends included).  Monte Carlo ranges: ``NAME=lo:hi`` (uniform) or
+``NAME=lo:hi:log`` (log-uniform, lo > 0); integer parameters draw integers in [lo, hi].
+Samples are drawn in the parent process from ``numpy.random.default_rng(seed)``, so a
+seed gives the same runs whatever the number of workers, and every run is
+deterministic: the results do not depend on ``--workers`` or the scheduler.
+
+Outputs (in ``--output``, default ``bags/sweep_<kind>_<UTC time>`` like ``compare``):
+``results.csv`` (every run: the varied parameters, every metric of
+``core.metrics.summarize``, end reason; floats written exactly), ``results.md`` (the
+main metrics, the best run; with a grid x Monte Carlo, a per-grid-point table of mean /
+worst objective), ``results.json`` (everything plus timing), ``best_params.yaml`` (the
+best run's varied parameters as a ROS 2 parameter file to give after the base files)
+and ``sweep.png`` (objective against the varied parameter(s), or a histogram and
+scatter plots for Monte Carlo).
+
+Ranking: runs that ended early (``end_reason``, e.g. the unwinder reached its core) or
+whose objective is not finite count only when no run completed.
+
+Exit status: 0 when every run completed (possibly with an end reason), 1 when a run
+raised an exception (its row says ``error: ...``), 2 for bad arguments (unknown
+parameter, bad ``--grid``/``--vary`` syntax, values out of range, missing Dask).
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import contextlib
+import csv
+import datetime as _dt
+import difflib
+import io
+import itertools
+import json
+import math
+import multiprocessing
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Any, Dict, Iterator, List, Mapping, Optional, Sequence, Tuple
+
+from .core import parameters as P
+
+#: Metrics of ``core.metrics.summarize`` (numbers), in table order.
+METRICS: Tuple[str, ...] = (
+    "tension_rms", "tension_peak", "line_speed_rms", "line_speed_peak",
+    "torque_u_tv", "torque_r_tv", "torque_u_rms", "torque_r_rms",
+    "S_u_rms", "S_r_rms", "d_T_err_rms", "d_u_err_rms", "d_r_err_rms",
+    "samples", "duration",
+)
+#: Columns of the Markdown table (after the varied parameters).
+MD_METRICS: Tuple[str, ...] = ("tension_rms", "line_speed_rms", "torque_u_tv", "torque_r_tv")
+DEFAULT_OBJECTIVE = "tension_rms"
+
+
+class SweepError(ValueError):
+    """Bad sweep arguments (the CLI exits with status 2)."""
+
+
+# ----------------------------------------------------------------------------------------
+# Parsing of --set / --grid / --vary
+# ----------------------------------------------------------------------------------------
+
+def _spec(name: str) -> P.ParamSpec:
+    spec = P.SPECS.get(name)
+    if spec is None:
+        close = difflib.get_close_matches(name, list(P.SPECS), n=3, cutoff=0.6)
+        hint = f"; did you mean {', '.join(close)}?" if close else \
+            " (python -m r2r_control.compare --write-parameter-docs FILE lists them)"
+        raise SweepError(f"unknown parameter {name!r}{hint}")
+    return spec
+
+
+def _split_assignment(item: str, option: str, form: str) -> Tuple[str, str]:
+    if "=" not in item:
+        raise SweepError(f"{option} {item!r}: expected {form}")
+    name, text = (s.strip() for s in item.split("=", 1))
+    if not name or not text:
+        raise SweepError(f"{option} {item!r}: expected {form}")
+    return name, text
+
+
+def parse_value(name: str, text: str, option: str = "--set") -> Any:
+    """A parameter value from its text (YAML syntax), coerced and checked against the
+    parameter's table entry.
+
+    Raises
+    ------
+    SweepError
+        Unknown parameter, or a value of the wrong type or out of range.
+    """
+    import yaml
+
+    spec = _spec(name)
+    if spec.type == P.STRING:
+        value: Any = text
+    else:
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError:
+            raise SweepError(f"{option} {name}={text!r}: not a value") from None
+    value = spec.coerce(value)
+    reason = spec.check(value)
+    if reason:
+        raise SweepError(f"{option} {name}={text}: {reason} (allowed: {spec.range_text()})")
+    return value
+
+
+def parse_set(items: Sequence[str]) -> Dict[str, Any]:
+    """``--set NAME=VALUE`` items -> ``{name: value}``."""
+    out: Dict[str, Any] = {}
+    for item in items:
+        name, text = _split_assignment(item, "--set", "NAME=VALUE")
+        out[name] = parse_value(name, text, "--set")
+    return out
+
+
+def _linspace(start: float, stop: float, count: int) -> List[float]:
+    if count == 1:
+        return [start]
+    return [start + (stop - start) * i / (count - 1) for i in range(count)]
+
+
+def parse_grid(items: Sequence[str]) -> List[Tuple[str, List[Any]]]:
+    """``--grid NAME=v1,v2,...`` or ``NAME=start:stop:count`` items -> ``[(name, values)]``."""
+    out: List[Tuple[str, List[Any]]] = []
+    seen = set()
+    for item in items:
+        form = "NAME=v1,v2,... or NAME=start:stop:count"
+        name, text = _split_assignment(item, "--grid", form)
+        spec = _spec(name)
+        if name in seen:
+            raise SweepError(f"--grid {name} given twice")
+        seen.add(name)
+        if spec.type == P.DOUBLE_ARRAY:
+            raise SweepError(f"--grid {name}: array parameters cannot be swept with --grid "
+                             "(give one array with --set NAME=[a,b])")
+        if ":" in text and "," not in text and spec.type in (P.DOUBLE, P.INTEGER):
+            parts = text.split(":")
+            if len(parts) != 3:
+                raise SweepError(f"--grid {item!r}: expected {form}")
+            try:
+                start, stop, count = float(parts[0]), float(parts[1]), int(parts[2])
+            except ValueError:
+                raise SweepError(f"--grid {item!r}: start:stop:count needs two numbers and "
+                                 "an integer count") from None
+            if count < 1:
+                raise SweepError(f"--grid {item!r}: count must be >= 1")
+            raw = _linspace(start, stop, count)
+            if spec.type == P.INTEGER:
+                raw = sorted({int(round(v)) for v in raw})
+            values = [parse_value(name, repr(v), "--grid") for v in raw]
+        else:
+            texts = [t.strip() for t in text.split(",")]
+            if any(not t for t in texts):
+                raise SweepError(f"--grid {item!r}: empty value in the list")
+            values = [parse_value(name, t, "--grid") for t in texts]
+        out.append((name, values))
+    return out
+
+
+@dataclass(frozen=True)
+class Vary:
+    """One Monte Carlo dimension: ``name`` drawn in [lo, hi] (``log``: log-uniform)."""
+
+    name: str
+    lo: float
+    hi: float
+    log: bool = False
+    integer: bool = False
+
+    def draw(self, u: float) -> Any:
+        """The value for a uniform number ``u`` in [0, 1)."""
+        if self.integer:
+            return int(min(self.hi, math.floor(self.lo + u * (self.hi - self.lo + 1))))
+        if self.log:
+            return math.exp(math.log(self.lo) + u * (math.log(self.hi) - math.log(self.lo)))
+        return self.lo + u * (self.hi - self.lo)
+
+
+def parse_vary(items: Sequence[str]) -> List[Vary]:
+    """``--vary NAME=lo:hi[:log]`` items -> ``[Vary]``."""
+    out: List[Vary] = []
+    seen = set()
+    for item in items:
+        form = "NAME=lo:hi or NAME=lo:hi:log"
+        name, text = _split_assignment(item, "--vary", form)
+        spec = _spec(name)
+        if name in seen:
+            raise SweepError(f"--vary {name} given twice")
+        seen.add(name)
+        if spec.type not in (P.DOUBLE, P.INTEGER):
+            raise SweepError(f"--vary {name}: only numeric parameters can be drawn "
+                             f"(it is {spec.type})")
+        parts = text.split(":")
+        log = len(parts) == 3 and parts[2].strip() == "log"
+        if len(parts) != 2 and not log:
+            raise SweepError(f"--vary {item!r}: expected {form}")
+        try:
+            lo, hi = float(parts[0]), float(parts[1])
+        except ValueError:
+            raise SweepError(f"--vary {item!r}: lo and hi must be numbers") from None
+        if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
+            raise SweepError(f"--vary {item!r}: need finite lo <= hi")
+        if log and lo <= 0:
+            raise SweepError(f"--vary {item!r}: a log-uniform range needs lo > 0")
+        integer = spec.type == P.INTEGER
+        if integer and (lo != int(lo) or hi != int(hi)):
+            raise SweepError(f"--vary {item!r}: {name} is an integer parameter")
+        for end in (lo, hi):
+            parse_value(name, repr(int(end) if integer else end), "--vary")
+        out.append(Vary(name, lo, hi, log, integer))
+    return out
+
+
+# ----------------------------------------------------------------------------------------
+# The batch
+# ----------------------------------------------------------------------------------------
+
+@dataclass
+class SweepPlan:
+    """What to run: ``runs[i]`` holds the varied values of run i (``varied`` order)."""
+
+    base: Dict[str, Any]
+    varied: List[str]
+    runs: List[Dict[str, Any]]
+    kind: str
+    grid_names: List[str] = field(default_factory=list)
+    mc_names: List[str] = field(default_factory=list)
+    samples: int = 0
+    seed: Optional[int] = None
+
+    def params(self, i: int) -> Dict[str, Any]:
+        return {**self.base, **self.runs[i]}
+
+
+def plan_sweep(base: Mapping[str, Any], grid: Sequence[Tuple[str, List[Any]]] = (),
+               vary: Sequence[Vary] = (), samples: int = 0, seed: Optional[int] = 0,
+               fixed: Optional[Mapping[str, Any]] = None) -> SweepPlan:
+    """Expand a grid and/or Monte Carlo samples into runs, each validated in full.
+
+    The grid is the Cartesian product in the order given (the last ``--grid`` varies
+    fastest); with Monte Carlo too, every grid point gets the same ``samples`` draws
+    (common random numbers: gains are compared on the same plants).
+
+    Raises
+    ------
+    SweepError
+        If nothing is varied, names clash, or a run's parameter set is invalid.
+    """
+    grid = list(grid)
+    vary = list(vary)
+    if samples and not vary:
+        raise SweepError("--monte-carlo needs at least one --vary NAME=lo:hi")
+    if vary and not samples:
+        raise SweepError("--vary needs --monte-carlo N (the number of runs)")
+    if not grid and not samples:
+        raise SweepError("nothing to sweep: give --grid NAME=v1,v2,... and/or "
+                         "--monte-carlo N --vary NAME=lo:hi")
+    if samples < 0:
+        raise SweepError("--monte-carlo N needs N >= 1")
+    grid_names = [g[0] for g in grid]
+    mc_names = [v.name for v in vary]
+    clash = set(grid_names) & set(mc_names)
+    if clash:
+        raise SweepError(f"{', '.join(sorted(clash))} both in --grid and --vary")
+    fixed = dict(fixed or {})
+    clash = (set(grid_names) | set(mc_names)) & set(fixed)
+    if clash:
+        raise SweepError(f"{', '.join(sorted(clash))} both fixed (--set) and varied")
+    flat = {**dict(base), **fixed}
+    try:
+        flat = P.validate(flat)
+    except P.ParameterError as exc:
+        raise SweepError(str(exc)) from None
+
+    draws: List[Dict[str, Any]] = [{}]
+    if samples:
+        import numpy as np
+
+        u = np.random.default_rng(seed).random((samples, len(vary)))
+        draws = [{v.name: v.draw(float(u[i, j])) for j, v in enumerate(vary)}
+                 for i in range(samples)]
+    points: List[Dict[str, Any]] = [dict(zip(grid_names, combo)) for combo in
+                                    itertools.product(*(g[1] for g in grid))] if grid else [{}]
+    runs = [{**point, **draw} for point in points for draw in draws]
+    kind = "grid_montecarlo" if grid and samples else ("grid" if grid else "montecarlo")
+    errors = []
+    for i, run in enumerate(runs):
+        try:
+            P.validate({**flat, **run})
+        except P.ParameterError as exc:
+            errors.append(f"run {i} ({_describe(run)}): " + "; ".join(exc.errors))
+            if len(errors) >= 5:
+                break
+    if errors:
+        raise SweepError("invalid parameter set(s):\n  " + "\n  ".join(errors))
+    return SweepPlan(base=flat, varied=grid_names + mc_names, runs=runs, kind=kind,
+                     grid_names=grid_names, mc_names=mc_names, samples=samples,
+                     seed=seed if samples else None)
+
+
+def _describe(run: Mapping[str, Any]) -> str:
+    return ", ".join(f"{k}={_fmt(v)}" for k, v in run.items()) or "base parameters"
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
+
+
+def run_one(params: Mapping[str, Any]) -> Dict[str, Any]:
+    """Run one in-process simulation and return its metrics (a small, picklable dict:
+    what a worker sends back).  Exceptions become ``end_reason = "error: ..."``."""
+    from .core.simulation import simulate
+
+    t0 = time.perf_counter()
+    try:
+        summary = simulate(dict(params)).summary
+        row = {k: summary.get(k) for k in METRICS}
+        row["end_reason"] = summary.get("end_reason")
+        row["error"] = None
+    except Exception as exc:  # noqa: BLE001 - one bad run must not lose the batch
+        row = {k: float("nan") for k in METRICS}
+        row["end_reason"] = f"error: {type(exc).__name__}: {exc}"
+        row["error"] = row["end_reason"]
+    row["wall_s"] = time.perf_counter() - t0
+    return row
+
+
+def run_batch(param_sets: Sequence[Mapping[str, Any]], executor: cf.Executor,
+              progress=None) -> List[Dict[str, Any]]:
+    """Submit every parameter set to ``executor`` (any ``concurrent.futures.Executor``:
+    a local process pool or a Dask ``Client.get_executor()``) and return the rows in
+    submission order."""
+    futures = {executor.submit(run_one, dict(p)): i for i, p in enumerate(param_sets)}
+    rows: List[Optional[Dict[str, Any]]] = [None] * len(param_sets)
+    done = 0
+    for fut in cf.as_completed(futures):
+        rows[futures[fut]] = fut.result()
+        done += 1
+        if progress is not None:
+            progress(done, len(param_sets))
+    return rows  # type: ignore[return-value]
+
+
+def default_workers() -> int:
+    """Every core this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+@contextlib.contextmanager
+def open_executor(workers: Optional[int] = None, scheduler: Optional[str] = None,
+                  log=None) -> Iterator[cf.Executor]:
+    """The executor the runs are submitted to (see the module doc).
+
+    Local pools use the ``spawn`` start method: the workers do not inherit the parent's
+    threads (a parent with rclpy or a Dask client running is safe) and import only what
+    a run needs.
+
+    Raises
+    ------
+    SweepError
+        If ``scheduler`` is given and dask.distributed is not installed, or is not
+        ``dask-local`` / a ``tcp://``-style address.
+    """
+    n = workers or default_workers()
+    if not scheduler:
+        with cf.ProcessPoolExecutor(max_workers=n,
+                                    mp_context=multiprocessing.get_context("spawn")) as ex:
+            yield ex
+        return
+    if scheduler != "dask-local" and "://" not in scheduler:
+        raise SweepError(f"--scheduler {scheduler!r}: expected dask-local or an address such "
+                         "as tcp://host:8786")
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError as exc:
+        raise SweepError(f"--scheduler {scheduler} needs Dask distributed, which is not "
+                         f"installed ({exc}); install it with "
+                         "'pip install dask distributed' (pinned in requirements.txt), or "
+                         "run without --scheduler to use the local process pool") from None
+    if scheduler == "dask-local":
+        # processes, one thread each: a run is pure Python and holds the GIL
+        with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                          host="127.0.0.1", dashboard_address=None) as cluster, \
+                Client(cluster) as client:
+            if log:
+                log(f"dask LocalCluster with {n} worker process(es) at "
+                    f"{cluster.scheduler_address}")
+            yield client.get_executor()
+        return
+    try:
+        client = Client(scheduler, timeout=15)
+    except (OSError, TimeoutError) as exc:
+        raise SweepError(f"--scheduler {scheduler}: cannot connect to the Dask scheduler "
+                         f"({exc})") from None
+    with client:
+        if log:
+            workers_info = client.scheduler_info().get("workers", {})
+            log(f"dask scheduler {scheduler} with {len(workers_info)} worker(s)")
+        yield client.get_executor()
+
+
+# ----------------------------------------------------------------------------------------
+# Results
+# ----------------------------------------------------------------------------------------
+
+def _finite(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def best_index(rows: Sequence[Mapping[str, Any]], objective: str) -> Optional[int]:
+    """Index of the row with the lowest finite ``objective``; runs that ended early count
+    only when no run completed.  None if no row has a finite objective."""
+    ok = [i for i, r in enumerate(rows) if _finite(r.get(objective)) and not r.get("end_reason")]
+    if not ok:
+        ok = [i for i, r in enumerate(rows) if _finite(r.get(objective))]
+    if not ok:
+        return None
+    return min(ok, key=lambda i: (rows[i][objective], i))
+
+
+def group_by_grid(plan: SweepPlan, rows: Sequence[Mapping[str, Any]],
+                  objective: str) -> List[Dict[str, Any]]:
+    """Grid x Monte Carlo: per grid point, mean / worst / std of the objective over its
+    samples (non-finite values and early ends counted in ``failed``)."""
+    groups: Dict[Tuple, List[int]] = {}
+    for i, run in enumerate(plan.runs):
+        key = tuple(run[n] for n in plan.grid_names)
+        groups.setdefault(key, []).append(i)
+    out = []
+    for key, idx in groups.items():
+        vals = [rows[i][objective] for i in idx
+                if _finite(rows[i].get(objective)) and not rows[i].get("end_reason")]
+        n = len(vals)
+        mean = sum(vals) / n if n else float("nan")
+        std = math.sqrt(sum((v - mean) ** 2 for v in vals) / n) if n else float("nan")
+        out.append({"point": dict(zip(plan.grid_names, key)), "runs": idx, "n": n,
+                    "failed": len(idx) - n, "mean": mean, "std": std,
+                    "worst": max(vals) if vals else float("nan")})
+    return out
+
+
+def objective_stats(rows: Sequence[Mapping[str, Any]], objective: str) -> Dict[str, Any]:
+    """Distribution of the objective over the runs that completed with a finite value."""
+    import numpy as np
+
+    vals = np.array([r[objective] for r in rows
+                     if _finite(r.get(objective)) and not r.get("end_reason")], dtype=float)
+    if not vals.size:
+        return {"n": 0}
+    p5, p50, p95 = np.percentile(vals, [5, 50, 95])
+    return {"n": int(vals.size), "mean": float(vals.mean()), "std": float(vals.std()),
+            "min": float(vals.min()), "p5": float(p5), "median": float(p50),
+            "p95": float(p95), "max": float(vals.max())}
+
+
+def _csv_value(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+def results_csv(plan: SweepPlan, rows: Sequence[Mapping[str, Any]]) -> str:
+    """CSV text: run, varied parameters, every metric, end_reason (floats exact)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["run"] + plan.varied + list(METRICS) + ["end_reason"])
+    for i, (run, row) in enumerate(zip(plan.runs, rows)):
+        w.writerow([i] + [_csv_value(run[n]) for n in plan.varied]
+                   + [_csv_value(row.get(k)) for k in METRICS]
+                   + [row.get("end_reason") or ""])
+    return buf.getvalue()
+
+
+def _md_num(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def results_markdown(plan: SweepPlan, rows: Sequence[Mapping[str, Any]], objective: str,
+                     best: Optional[int], groups: Optional[List[Dict[str, Any]]] = None,
+                     sources: Sequence[str] = ()) -> str:
+    cols = list(MD_METRICS) + ([objective] if objective not in MD_METRICS else [])
+    lines = [f"# Sweep ({plan.kind.replace('_', ' x ')}): {len(rows)} runs", ""]
+    lines.append("Base parameters: " + (", ".join(f"`{s}`" for s in sources) if sources
+                                         else "built-in defaults") + ".")
+    if plan.samples:
+        lines.append(f"Monte Carlo: {plan.samples} samples, seed {plan.seed}.")
+    lines.append(f"Objective: lowest `{objective}`.")
+    lines.append("")
+    if plan.samples and not plan.grid_names:
+        st = objective_stats(rows, objective)
+        if st["n"]:
+            lines.append(f"`{objective}` over {st['n']} completed runs: mean {st['mean']:.4g}, "
+                         f"std {st['std']:.4g}, p5 {st['p5']:.4g}, median {st['median']:.4g}, "
+                         f"p95 {st['p95']:.4g}, worst {st['max']:.4g}.")
+            lines.append("")
+    if best is not None:
+        how = ""
+        if groups:
+            g = min((g for g in groups if _finite(g["mean"])), key=lambda g: g["mean"],
+                    default=None)
+            if g is not None:
+                lines.append(f"**Best gains (lowest mean {objective} over {plan.samples} "
+                             f"samples): {_describe(g['point'])}** (mean {g['mean']:.4g}, "
+                             f"worst {g['worst']:.4g}).")
+                lines.append("")
+            how = "best single run"
+        else:
+            how = "best"
+        lines.append(f"**{how.capitalize()}: run {best}: {_describe(plan.runs[best])}** "
+                     f"({objective} = {_md_num(rows[best][objective])}).")
+    else:
+        lines.append("**No run has a finite objective.**")
+    lines.append("")
+    if groups:
+        head = plan.grid_names + [f"mean {objective}", "std", "worst", "runs ok", "failed"]
+        lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for g in groups:
+            lines.append("| " + " | ".join([_md_num(g["point"][n]) for n in plan.grid_names]
+                                            + [_md_num(g["mean"]), _md_num(g["std"]),
+                                               _md_num(g["worst"]), str(g["n"]),
+                                               str(g["failed"])]) + " |")
+        lines.append("")
+    head = ["run"] + plan.varied + cols + ["end_reason"]
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for i, (run, row) in enumerate(zip(plan.runs, rows)):
+        mark = " **(best)**" if i == best else ""
+        cells = [f"{i}{mark}"] + [_md_num(run[n]) for n in plan.varied] + \
+                [_md_num(row.get(k)) for k in cols] + \
+                [(row.get("end_reason") or "").replace("|", "/")]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _nested(flat: Mapping[str, Any]) -> Dict[str, Any]:
+    out: Dict[str, Any] = {}
+    for name, value in flat.items():
+        node = out
+        parts = name.split(".")
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = value
+    return out
+
+
+def best_params_yaml(plan: SweepPlan, run: Mapping[str, Any], note: str) -> str:
+    import yaml
+
+    body = yaml.safe_dump({"/**": {"ros__parameters": _nested(run)}}, sort_keys=False)
+    return f"# {note}\n# Give it after the sweep's base parameter files.\n" + body
+
+
+def write_plot(path: str, plan: SweepPlan, rows: Sequence[Mapping[str, Any]], objective: str,
+               best: Optional[int]) -> str:
+    """``sweep.png``: objective against the varied parameter(s) (grid), or a histogram and
+    scatter plots (Monte Carlo)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    y = np.array([r.get(objective) if _finite(r.get(objective)) else np.nan for r in rows],
+                 dtype=float)
+    if plan.kind == "grid" and len(plan.grid_names) == 1:
+        name = plan.grid_names[0]
+        x = [run[name] for run in plan.runs]
+        fig, ax = plt.subplots(figsize=(6, 4))
+        numeric = all(_finite(v) for v in x)
+        xs = np.array(x, dtype=float) if numeric else np.arange(len(x))
+        ax.plot(xs, y, "o-")
+        if not numeric:
+            ax.set_xticks(xs, [str(v) for v in x])
+        elif min(xs) > 0 and max(xs) / min(xs) > 20:
+            ax.set_xscale("log")
+        if best is not None:
+            ax.plot([xs[best]], [y[best]], "r*", ms=14, label=f"best: {_fmt(x[best])}")
+            ax.legend()
+        ax.set_xlabel(name)
+        ax.set_ylabel(objective)
+        ax.grid(True, alpha=0.3)
+    elif plan.kind == "grid" and len(plan.grid_names) == 2:
+        (n1, v1), (n2, v2) = [(n, list(dict.fromkeys(run[n] for run in plan.runs)))
+                              for n in plan.grid_names]
+        z = y.reshape(len(v1), len(v2))
+        fig, ax = plt.subplots(figsize=(1.6 + 1.1 * len(v2), 1.4 + 0.8 * len(v1)))
+        im = ax.imshow(z, origin="lower", aspect="auto", cmap="viridis")
+        ax.set_xticks(range(len(v2)), [_fmt(v) for v in v2])
+        ax.set_yticks(range(len(v1)), [_fmt(v) for v in v1])
+        ax.set_xlabel(n2)
+        ax.set_ylabel(n1)
+        for i in range(len(v1)):
+            for j in range(len(v2)):
+                k = i * len(v2) + j
+                ax.text(j, i, f"{z[i, j]:.3g}" + (" *" if k == best else ""), ha="center",
+                        va="center", color="w", fontsize=8)
+        fig.colorbar(im, ax=ax, label=objective)
+    elif plan.kind == "grid":
+        fig, ax = plt.subplots(figsize=(max(6, 0.3 * len(rows)), 4))
+        ax.bar(range(len(rows)), y, color=["r" if i == best else "C0" for i in range(len(rows))])
+        ax.set_xlabel("run (see results.md)")
+        ax.set_ylabel(objective)
+    else:
+        names = plan.mc_names
+        fig, axes = plt.subplots(1, 1 + len(names), figsize=(4 * (1 + len(names)), 3.6),
+                                 squeeze=False)
+        axes = axes[0]
+        finite = y[np.isfinite(y)]
+        axes[0].hist(finite, bins=max(5, min(40, int(math.sqrt(max(len(finite), 1))) * 2)))
+        axes[0].set_xlabel(objective)
+        axes[0].set_ylabel("runs")
+        axes[0].set_title(f"{len(finite)} of {len(rows)} runs")
+        groups = [tuple(run[n] for n in plan.grid_names) for run in plan.runs]
+        labels = list(dict.fromkeys(groups))
+        for ax, name in zip(axes[1:], names):
+            x = np.array([run[name] for run in plan.runs], dtype=float)
+            for g in labels:
+                sel = np.array([gg == g for gg in groups])
+                ax.plot(x[sel], y[sel], ".", alpha=0.7,
+                        label=_describe(dict(zip(plan.grid_names, g))) if plan.grid_names else None)
+            ax.set_xlabel(name)
+            ax.set_ylabel(objective)
+            ax.grid(True, alpha=0.3)
+        if plan.grid_names and len(labels) <= 10:
+            axes[-1].legend(fontsize=7)
+    fig.suptitle(f"sweep: {plan.kind.replace('_', ' x ')}, {len(rows)} runs", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _json_safe(v: Any) -> Any:
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {str(k): _json_safe(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_json_safe(x) for x in v]
+    return v
+
+
+@dataclass
+class SweepOutcome:
+    plan: SweepPlan
+    rows: List[Dict[str, Any]]
+    objective: str
+    best: Optional[int]
+    groups: Optional[List[Dict[str, Any]]]
+    files: Dict[str, str]
+    wall_s: float
+    workers: int
+    scheduler: str
+
+
+def run_sweep(plan: SweepPlan, output: Optional[str], *, objective: str = DEFAULT_OBJECTIVE,
+              workers: Optional[int] = None, scheduler: Optional[str] = None,
+              sources: Sequence[str] = (), plot: bool = True, log=print) -> SweepOutcome:
+    """Run a planned sweep and (if ``output``) write its results files."""
+    if objective not in METRICS:
+        raise SweepError(f"--objective {objective!r}: expected one of {', '.join(METRICS)}")
+    n = workers or default_workers()
+    t0 = time.perf_counter()
+    step = max(1, len(plan.runs) // 10)
+
+    def progress(done, total):
+        if log and (done % step == 0 or done == total):
+            log(f"  {done}/{total} runs done ({time.perf_counter() - t0:.1f} s)")
+
+    with open_executor(n, scheduler, log=log) as ex:
+        rows = run_batch([plan.params(i) for i in range(len(plan.runs))], ex, progress)
+    wall = time.perf_counter() - t0
+    best = best_index(rows, objective)
+    groups = group_by_grid(plan, rows, objective) if plan.grid_names and plan.samples else None
+    files: Dict[str, str] = {}
+    if output:
+        os.makedirs(output, exist_ok=True)
+        files["csv"] = os.path.join(output, "results.csv")
+        with open(files["csv"], "w", encoding="utf-8", newline="") as fh:
+            fh.write(results_csv(plan, rows))
+        files["markdown"] = os.path.join(output, "results.md")
+        with open(files["markdown"], "w", encoding="utf-8") as fh:
+            fh.write(results_markdown(plan, rows, objective, best, groups, sources))
+        best_run = None
+        if groups:
+            g = min((g for g in groups if _finite(g["mean"])), key=lambda g: g["mean"],
+                    default=None)
+            if g is not None:
+                best_run = (g["point"], f"best gains of the sweep (lowest mean {objective} "
+                                        f"over {plan.samples} Monte Carlo samples)")
+        elif best is not None:
+            best_run = (plan.runs[best], f"best run {best} of the sweep (lowest {objective} "
+                                         f"= {rows[best][objective]:.6g})")
+        if best_run is not None:
+            files["best_params"] = os.path.join(output, "best_params.yaml")
+            with open(files["best_params"], "w", encoding="utf-8") as fh:
+                fh.write(best_params_yaml(plan, *best_run))
+        if plot:
+            files["plot"] = write_plot(os.path.join(output, "sweep.png"), plan, rows,
+                                       objective, best)
+        files["json"] = os.path.join(output, "results.json")
+        doc = {"kind": plan.kind, "objective": objective, "sources": list(sources),
+               "varied": plan.varied, "samples": plan.samples, "seed": plan.seed,
+               "best": best, "best_run": plan.runs[best] if best is not None else None,
+               "groups": groups, "stats": objective_stats(rows, objective), "workers": n,
+               "scheduler": scheduler or "local-processes",
+               "wall_s": wall, "base": plan.base,
+               "runs": [{"run": i, "params": run, **row}
+                        for i, (run, row) in enumerate(zip(plan.runs, rows))]}
+        with open(files["json"], "w", encoding="utf-8") as fh:
+            json.dump(_json_safe(doc), fh, indent=1, sort_keys=False)
+    return SweepOutcome(plan, rows, objective, best, groups, files, wall, n,
+                        scheduler or "local-processes")
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="sweep", description=__doc__.split("\n")[0],
+        epilog="Exit status: 0 done, 1 some run raised an error, 2 bad arguments.")
+    parser.add_argument("--params-file", action="append", default=[],
+                        help="base ROS 2 parameter file (repeatable; later files override); "
+                             "default: the built-in defaults (the paper scenario, HGDOB)")
+    parser.add_argument("--grid", action="append", default=[], metavar="NAME=V1,V2,...",
+                        help="sweep NAME over the values (or NAME=start:stop:count); "
+                             "repeatable: the Cartesian product is run")
+    parser.add_argument("--monte-carlo", type=int, default=0, metavar="N",
+                        help="N random runs (per grid point) drawn from the --vary ranges")
+    parser.add_argument("--vary", action="append", default=[], metavar="NAME=LO:HI[:log]",
+                        help="Monte Carlo range of NAME (uniform, or log-uniform)")
+    parser.add_argument("--seed", type=int, default=0, help="Monte Carlo seed (default 0)")
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                        help="fix a parameter for every run (repeatable)")
+    parser.add_argument("--duration", type=float, default=None,
+                        help="loop.duration of every run, s (same as --set loop.duration=S)")
+    parser.add_argument("--objective", default=DEFAULT_OBJECTIVE,
+                        help=f"metric to minimise (default {DEFAULT_OBJECTIVE}); one of "
+                             + ", ".join(METRICS))
+    parser.add_argument("--workers", type=int, default=None,
+                        help=f"worker processes (default: every core, here {default_workers()})")
+    parser.add_argument("--scheduler", default=None, metavar="dask-local|tcp://HOST:PORT",
+                        help="run on Dask distributed instead of the local process pool")
+    parser.add_argument("--output", default=None,
+                        help="results folder (default bags/sweep_<kind>_<UTC time>)")
+    parser.add_argument("--no-plot", action="store_true", help="do not write sweep.png")
+    args = parser.parse_args(argv)
+
+    try:
+        if args.objective not in METRICS:
+            raise SweepError(f"--objective {args.objective!r}: expected one of "
+                             f"{', '.join(METRICS)}")
+        if args.workers is not None and args.workers < 1:
+            raise SweepError("--workers needs N >= 1")
+        if args.monte_carlo < 0:
+            raise SweepError("--monte-carlo needs N >= 1")
+        fixed = parse_set(args.set)
+        if args.duration is not None:
+            fixed["loop.duration"] = parse_value("loop.duration", repr(args.duration),
+                                                 "--duration")
+        grid = parse_grid(args.grid)
+        vary = parse_vary(args.vary)
+        try:
+            base = (P.load_parameter_files(args.params_file) if args.params_file
+                    else P.validate(P.defaults()))
+        except P.ParameterError as exc:
+            raise SweepError(str(exc)) from None
+        plan = plan_sweep(base, grid, vary, args.monte_carlo, args.seed, fixed)
+        output = args.output or os.path.join(
+            "bags", f"sweep_{plan.kind}_{_dt.datetime.now(_dt.timezone.utc):%Y%m%dT%H%M%SZ}")
+        n = args.workers or default_workers()
+        remote = bool(args.scheduler and "://" in args.scheduler)
+        where = (f"on the Dask cluster at {args.scheduler}" if remote else
+                 f"on {n} worker(s) " + ("(dask LocalCluster)" if args.scheduler
+                                         else "(local processes)"))
+        print(f"sweep: {len(plan.runs)} runs ({plan.kind.replace('_', ' x ')}; varied: "
+              f"{', '.join(plan.varied)}) {where}", flush=True)
+        outcome = run_sweep(plan, output, objective=args.objective, workers=n,
+                            scheduler=args.scheduler, sources=args.params_file,
+                            plot=not args.no_plot, log=lambda s: print(s, flush=True))
+    except SweepError as exc:
+        print(f"sweep: error: {exc}", file=sys.stderr)
+        return 2
+    rows = outcome.rows
+    errors = [i for i, r in enumerate(rows) if r.get("error")]
+    print(f"{len(rows)} runs in {outcome.wall_s:.1f} s "
+          f"({len(rows) / outcome.wall_s:.2f} runs/s" + ("" if remote else
+                                                           f" on {outcome.workers} worker(s)")
+          + ")")
+    if plan.samples and not plan.grid_names:
+        st = objective_stats(rows, args.objective)
+        if st["n"]:
+            print(f"{args.objective} over {st['n']} completed runs: mean {st['mean']:.6g}, "
+                  f"std {st['std']:.3g}, p5 {st['p5']:.6g}, median {st['median']:.6g}, "
+                  f"p95 {st['p95']:.6g}, worst {st['max']:.6g}")
+    if outcome.groups:
+        g = min((g for g in outcome.groups if _finite(g["mean"])), key=lambda g: g["mean"],
+                default=None)
+        if g is not None:
+            print(f"best gains (lowest mean {args.objective} over {plan.samples} samples): "
+                  f"{_describe(g['point'])}: mean {g['mean']:.6g}, worst {g['worst']:.6g}")
+    if outcome.best is not None:
+        b = outcome.best
+        print(f"best run {b}: {_describe(plan.runs[b])}: {args.objective} = "
+              f"{rows[b][args.objective]:.6g}"
+              + (f" (ended: {rows[b]['end_reason']})" if rows[b].get("end_reason") else ""))
+    else:
+        print(f"no run has a finite {args.objective}")
+    for i in errors[:5]:
+        print(f"run {i} ({_describe(plan.runs[i])}) failed: {rows[i]['error']}",
+              file=sys.stderr)
+    print("wrote " + ", ".join(outcome.files.values()))
+    return 1 if errors else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

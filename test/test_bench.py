@@ -1,0 +1,100 @@
+"""The benchmark (r2r_control.bench): the --short run yields every section with finite
+numbers.  No timing is asserted (the machine is shared and noisy)."""
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from r2r_control import bench
+
+#: Numbers every section must report (dotted paths into the JSON document).
+HEADLINES = {
+    "core": ["bare_rk4_floor.steps_per_s_median", "plant_step.steps_per_s_median",
+             "plant_step.step_us_p99", "full_loop.none.steps_per_s_median",
+             "full_loop.hgdob.steps_per_s_median", "full_loop.fuzzy.steps_per_s_median",
+             "ratios.plant_step_over_floor", "ratios.loop_hgdob_over_floor",
+             "components_us.hgdob.plant.step"],
+    "transport": ["events.cycles_per_s", "events.rtt_us_p50", "events.rtt_us_p99",
+                  "single.cycles_per_s", "single.rtt_us_p99", "ratios.single_over_events",
+                  "events.cpu.B.cpu_us_per_cycle"],
+    "lockstep": ["cycles_per_s", "loop_s", "ratio_to_ring_events",
+                 "nodes.plant.cpu_cores", "nodes.observer.cpu_cores",
+                 "nodes.controller.cpu_cores", "nodes.recorder.cpu_cores",
+                 "nodes.controller.cpu_us_per_cycle", "machine.busy_cores"],
+    "realtime": ["1000hz.achieved_rate_hz", "1000hz.latency_ms_p50", "1000hz.latency_ms_p99",
+                 "1000hz.late_fraction", "1000hz.nodes.plant.cpu_cores"],
+    "recording": ["per_run.lockstep.messages_per_s", "per_run.lockstep.mib_per_min_of_run",
+                  "max_lossless_messages_per_s", "per_run.lockstep.recorder_cpu_cores"],
+    "scale": ["growth.length_ratio", "growth.record_time_ratio",
+              "growth.recorder_peak_rss_ratio", "growth.analysis_time_ratio",
+              "growth.analysis_peak_rss_ratio", "sweep.serial_in_process_runs_per_s",
+              "sweep.workers.1.runs_per_s", "sweep.workers.2.runs_per_s"],
+}
+
+
+def _get(doc, path):
+    """Value at a dotted path; keys may contain dots themselves (``plant.step``)."""
+    parts = path.split(".")
+    i = 0
+    while i < len(parts):
+        for j in range(len(parts), i, -1):
+            key = ".".join(parts[i:j])
+            if isinstance(doc, dict) and key in doc:
+                doc, i = doc[key], j
+                break
+        else:
+            raise KeyError(f"{path} (at {'.'.join(parts[i:])})")
+    return doc
+
+
+def _numbers(node, where=""):
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield from _numbers(v, f"{where}.{k}")
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            yield from _numbers(v, f"{where}[{i}]")
+    elif node is None or (isinstance(node, float)):
+        yield where, node
+    elif isinstance(node, int) and not isinstance(node, bool):
+        yield where, float(node)
+
+
+def test_floor_rk4_computes_the_plant_model():
+    flat = bench._paper_params("hgdob")
+    assert bench._floor_check(flat, steps=300) < 1e-9
+    flat = bench._paper_params("hgdob", **{"plant.substeps": 3,
+                                           "plant.mismatch.inertia_scale": 1.1})
+    assert bench._floor_check(flat, steps=300) < 1e-9
+
+
+def test_percentile():
+    assert bench.percentile([3.0, 1.0, 2.0], 50) == 2.0
+    assert bench.percentile([1.0, 2.0], 99) == pytest.approx(1.99)
+    assert math.isnan(bench.percentile([], 50))
+
+
+def test_short_benchmark_reports_every_section(tmp_path, ros_env):
+    out = tmp_path / "bench.json"
+    proc = subprocess.run([sys.executable, "-m", "r2r_control.bench", "--short", "--json",
+                           str(out), "--workdir", str(tmp_path / "work")],
+                          env=ros_env, capture_output=True, text=True, timeout=280)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-5000:]
+    doc = json.loads(out.read_text())          # strict JSON: no NaN tokens
+    assert doc["meta"]["mode"] == "short"
+    for section, paths in HEADLINES.items():
+        assert section in doc, section
+        assert "error" not in doc[section], doc[section].get("traceback")
+        for path in paths:
+            value = _get(doc[section], path)
+            assert isinstance(value, (int, float)) and math.isfinite(value), \
+                f"{section}.{path} = {value!r}"
+        bad = [w for w, v in _numbers(doc[section]) if v is None or not math.isfinite(v)]
+        assert not bad, f"non-finite numbers in {section}: {bad}"
+    assert isinstance(doc["recording"]["per_run"]["lockstep"]["complete"], bool)
+    assert doc["lockstep"]["cycles"] == 2000
+    # the table went to stdout before the JSON document
+    assert "section" in proc.stdout.splitlines()[0]
+    assert json.loads(proc.stdout[proc.stdout.index("\n{") + 1:]) == doc
