@@ -13,9 +13,13 @@ source "$HERE/env.sh"
 TMP="$(mktemp -d)"
 trap 'rm -rf "$TMP"' EXIT
 cd "$REPO_ROOT"
-python -m r2r_control.compare --backend inprocess --with-sign --output "$TMP/paper"
+# the figure: the paper's runs and the PI baseline (the chattering sgn runs would hide them)
+python -m r2r_control.compare --backend inprocess --output "$TMP/paper"
+# the table: the same plus the sgn runs
+python -m r2r_control.compare --backend inprocess --with-sign --no-figures --output "$TMP/sign"
 mkdir -p docs/figures
-cp "$TMP/paper/comparison.png" "$TMP/paper/comparison.md" docs/figures/
+cp "$TMP/paper/comparison.png" docs/figures/
+cp "$TMP/sign/comparison.md" docs/figures/comparison.md
 # bag paths are temporary: print them relative to the comparison folder
 sed "s|$TMP/paper/|bags/paper_<time>/|g" "$TMP/paper/metrics.md" > docs/figures/metrics.md
 echo "wrote docs/figures/comparison.png, metrics.md, comparison.md"
