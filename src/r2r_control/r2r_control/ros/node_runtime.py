@@ -181,6 +181,21 @@ def _logger_name(node_class) -> str:
     return getattr(node_class, "__name__", "r2r_control")
 
 
+def _shutdown_race(exc: BaseException, node) -> bool:
+    """rclpy 7.1.6's EventsExecutor can raise ``RuntimeError: Unable to convert call
+    argument '0' to Python object`` from ``spin_until_future_complete`` when a SIGINT
+    lands while it hands a callback to Python, a moment before the context reports the
+    shutdown.  It is the signal, not a crash, if the context goes down within 0.5 s."""
+    if not (isinstance(exc, RuntimeError) and "Unable to convert call argument" in str(exc)):
+        return False
+    deadline = time.monotonic() + 0.5
+    while time.monotonic() < deadline:
+        if not node.context.ok():
+            return True
+        time.sleep(0.01)
+    return False
+
+
 def run_node(node_class: Callable[..., Node], args: Optional[Sequence[str]] = None, *,
              executor: ExecutorChoice = "events",
              node_kwargs: Optional[Mapping[str, Any]] = None) -> int:
@@ -227,7 +242,8 @@ def run_node(node_class: Callable[..., Node], args: Optional[Sequence[str]] = No
     except SystemExit as exc:  # e.g. exit_on_bad_parameters inside the constructor
         status = exc.code if isinstance(exc.code, int) else 1
     except BaseException as exc:
-        if node is not None and not starting and not node.context.ok():
+        if node is not None and not starting and (
+                not node.context.ok() or _shutdown_race(exc, node)):
             # SIGINT/SIGTERM shut the context down while a callback was running (e.g.
             # "publisher's context is invalid" from publish()): a clean stop, not a crash.
             log.debug(f"ignoring {type(exc).__name__} raised during shutdown: {exc}")
