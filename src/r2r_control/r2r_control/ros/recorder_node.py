@@ -156,9 +156,18 @@ class RecorderNode(StackNode):
     def _maybe_finish(self) -> None:
         now = time.perf_counter()
         # samples the plant dropped on purpose (fault injection) never come
-        expected = (int(self._end_status.get("samples", 0))
-                    - int(self._end_status.get("dropped_samples", 0)))
-        complete = self.counts[topics.MEASUREMENT] >= expected
+        st = self._end_status
+        samples = int(st.get("samples", 0))
+        expected = samples - int(st.get("dropped_samples", 0))
+        # lockstep "finished": the plant stepped only on each command, so every sample was
+        # answered; otherwise the last one may not have been
+        answered = expected if (st.get("state") == "finished"
+                                and st.get("mode") == "lockstep") else expected - 1
+        c = self.counts
+        # a sample a lagging recorder missed is re-sent by DDS at the writer's next
+        # heartbeat (up to ~3 s with Fast DDS): wait for every essential topic
+        complete = (c[topics.MEASUREMENT] >= expected and c[topics.TRUTH] >= samples
+                    and c[topics.COMMAND] >= answered and c[topics.INTERNALS] >= answered)
         quiet = now - self._last_message_wall >= 0.2
         timed_out = now - self._end_wall >= self.params["recorder.finish_timeout"]
         if (complete and quiet) or timed_out:
@@ -167,8 +176,10 @@ class RecorderNode(StackNode):
             if timed_out and not complete:
                 # the bag is readable but misses samples: say so and fail the run (exit 3)
                 self.request_shutdown(
-                    3, f"bag {self.path} is INCOMPLETE: {self.counts[topics.MEASUREMENT]} of "
-                       f"{expected} measurements arrived within recorder.finish_timeout")
+                    3, f"bag {self.path} is INCOMPLETE within recorder.finish_timeout: "
+                       f"measurements {c[topics.MEASUREMENT]}/{expected}, truth "
+                       f"{c[topics.TRUTH]}/{samples}, commands {c[topics.COMMAND]}/{answered}, "
+                       f"internals {c[topics.INTERNALS]}/{answered}")
             else:
                 self.request_shutdown(0, f"bag {self.path} closed")
 
