@@ -89,6 +89,7 @@ class RecorderNode(StackNode):
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
 
         wait_for = [t.strip() for t in p["recorder.wait_for_topics"].split(",") if t.strip()]
+        self._wait_for = set(wait_for)
         unknown = [t for t in wait_for if t not in topics.RECORDED_TOPICS]
         if unknown:
             raise ParameterError([f"recorder.wait_for_topics names topics this recorder does "
@@ -166,8 +167,12 @@ class RecorderNode(StackNode):
         c = self.counts
         # a sample a lagging recorder missed is re-sent by DDS at the writer's next
         # heartbeat (up to ~3 s with Fast DDS): wait for every essential topic
-        complete = (c[topics.MEASUREMENT] >= expected and c[topics.TRUTH] >= samples
-                    and c[topics.COMMAND] >= answered and c[topics.INTERNALS] >= answered)
+        # (only the topics this recorder was told to expect: recorder.wait_for_topics; the
+        # estimates are left out on purpose, an observer may die and the run goes on)
+        complete = (c[topics.MEASUREMENT] >= expected
+                    and (topics.TRUTH not in self._wait_for or c[topics.TRUTH] >= samples)
+                    and all(c[t] >= answered for t in (topics.COMMAND, topics.INTERNALS)
+                            if t in self._wait_for))
         quiet = now - self._last_message_wall >= 0.2
         timed_out = now - self._end_wall >= self.params["recorder.finish_timeout"]
         if (complete and quiet) or timed_out:
