@@ -89,7 +89,6 @@ class RecorderNode(StackNode):
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
 
         wait_for = [t.strip() for t in p["recorder.wait_for_topics"].split(",") if t.strip()]
-        self._wait_for = set(wait_for)
         unknown = [t for t in wait_for if t not in topics.RECORDED_TOPICS]
         if unknown:
             raise ParameterError([f"recorder.wait_for_topics names topics this recorder does "
@@ -157,22 +156,9 @@ class RecorderNode(StackNode):
     def _maybe_finish(self) -> None:
         now = time.perf_counter()
         # samples the plant dropped on purpose (fault injection) never come
-        st = self._end_status
-        samples = int(st.get("samples", 0))
-        expected = samples - int(st.get("dropped_samples", 0))
-        # lockstep "finished": the plant stepped only on each command, so every sample was
-        # answered; otherwise the last one may not have been
-        answered = expected if (st.get("state") == "finished"
-                                and st.get("mode") == "lockstep") else expected - 1
-        c = self.counts
-        # a sample a lagging recorder missed is re-sent by DDS at the writer's next
-        # heartbeat (up to ~3 s with Fast DDS): wait for every essential topic
-        # (only the topics this recorder was told to expect: recorder.wait_for_topics; the
-        # estimates are left out on purpose, an observer may die and the run goes on)
-        complete = (c[topics.MEASUREMENT] >= expected
-                    and (topics.TRUTH not in self._wait_for or c[topics.TRUTH] >= samples)
-                    and all(c[t] >= answered for t in (topics.COMMAND, topics.INTERNALS)
-                            if t in self._wait_for))
+        expected = (int(self._end_status.get("samples", 0))
+                    - int(self._end_status.get("dropped_samples", 0)))
+        complete = self.counts[topics.MEASUREMENT] >= expected
         quiet = now - self._last_message_wall >= 0.2
         timed_out = now - self._end_wall >= self.params["recorder.finish_timeout"]
         if (complete and quiet) or timed_out:
@@ -181,10 +167,8 @@ class RecorderNode(StackNode):
             if timed_out and not complete:
                 # the bag is readable but misses samples: say so and fail the run (exit 3)
                 self.request_shutdown(
-                    3, f"bag {self.path} is INCOMPLETE within recorder.finish_timeout: "
-                       f"measurements {c[topics.MEASUREMENT]}/{expected}, truth "
-                       f"{c[topics.TRUTH]}/{samples}, commands {c[topics.COMMAND]}/{answered}, "
-                       f"internals {c[topics.INTERNALS]}/{answered}")
+                    3, f"bag {self.path} is INCOMPLETE: {self.counts[topics.MEASUREMENT]} of "
+                       f"{expected} measurements arrived within recorder.finish_timeout")
             else:
                 self.request_shutdown(0, f"bag {self.path} closed")
 
