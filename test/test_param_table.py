@@ -253,6 +253,32 @@ def test_run_node_signal_exits_zero(executor, sig):
     assert status == 0, err[-2000:]
 
 
+@pytest.mark.parametrize("executor", ["events", "single"])
+def test_sigint_never_cuts_a_callback_short(executor):
+    """SIGINT while a callback runs: the callback finishes, then the node exits 0.
+
+    Python's default SIGINT handler raises KeyboardInterrupt at whatever bytecode runs;
+    in the recorder that was once the middle of an MCAP chunk write and left a bag with
+    a truncated record.  run_node's handler only notes the signal (rclpy's own handler
+    shuts the context down)."""
+    proc = _start("--executor", executor, "--busy", "1.5")
+    _wait_ready(proc)
+    assert proc.stdout.readline().strip() == "BUSY"
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGINT)
+    t0 = time.monotonic()
+    try:
+        out, err = proc.communicate(timeout=10.0)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        pytest.fail("node did not exit (hang)")
+    status, elapsed = proc.returncode, time.monotonic() - t0
+    print(f"[busy] exit {status} {elapsed:.2f} s after SIGINT; stdout {out!r}")
+    assert status == 0, err[-2000:]
+    assert "BUSY DONE" in out, (out, err[-2000:])
+
+
 def test_run_node_request_shutdown_status():
     status, err = _finish(_start("--exit-after", "3", "--status", "3"), timeout=30)
     assert status == 3, err[-2000:]

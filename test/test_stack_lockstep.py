@@ -292,7 +292,8 @@ def test_double_sigint_keeps_bag_readable(ros_env, tmp_path):
     """Two SIGINTs 10 ms apart to every node (what Ctrl-C on the launcher amounts to):
     the second one must not abort the recorder's bag closing (it did, leaving an MCAP
     without summary and no metadata.yaml, before run_node ignored SIGINT in its teardown).
-    Exit codes are printed: -2 can still happen (see test_sigint_to_launcher[group])."""
+    Every node exits 0: run_node's SIGINT handler raises no KeyboardInterrupt, so no
+    second signal can land inside rclpy's logging of the first one."""
     files = S.param_files("hgdob")
     bag = str(tmp_path / "bag")
     procs = S.start_nodes(files, bag, {"loop.duration": repr(LONG)}, ros_env, tmp_path / "logs")
@@ -310,7 +311,7 @@ def test_double_sigint_keeps_bag_readable(ros_env, tmp_path):
         S.kill_all(procs)
     print(f"[sigint x2] exit codes {codes}")
     assert all(c is not None for c in codes.values()), codes
-    assert set(codes.values()) <= {0, -signal.SIGINT}, (codes, S.logs_text(tmp_path / "logs"))
+    assert codes == {n: 0 for n in S.NODES}, (codes, S.logs_text(tmp_path / "logs"))
     _check_interrupted_bag(bag, S.merged_params(files, **{"loop.duration": LONG}))
 
 
@@ -359,14 +360,6 @@ def test_sigint_to_launcher(target, inherited, ros_env, tmp_path):
         assert not pathlib.Path(f"/proc/{pid}").exists() or \
             "State:\tZ" in pathlib.Path(f"/proc/{pid}/status").read_text(), f"node {pid} alive"
     _check_interrupted_bag(bag, S.merged_params(files, **{"loop.duration": LONG}))
-    if target == "group" and rc == 1 and set(codes.values()) <= {0, -signal.SIGINT}:
-        # Known, reported: Ctrl-C reaches every node and the launcher forwards a second
-        # SIGINT.  If that one lands while rclpy's EventsExecutor logs the first
-        # KeyboardInterrupt (a PyRun_String), CPython marks the KeyboardInterrupt
-        # unhandled and a `python -m` process kills itself with SIGINT at exit although
-        # run_node returned 0.  The bag is intact (checked above).
-        pytest.xfail(f"double SIGINT: node exit codes {codes} (launcher forwards SIGINT to "
-                     "nodes that got Ctrl-C already)")
     assert rc == 0, text
     assert codes == {n: 0 for n in S.NODES}, codes
 

@@ -5,12 +5,15 @@
 Declares the controller table, prints READY on stdout once spinning, publishes a
 JointState at 100 Hz on ``dummy_out`` and echoes ``dummy_in``.  ``--exit-after N``
 calls ``request_shutdown(status)`` after N timer ticks (``--status S``, default 0).
-``--crash`` raises RuntimeError in the first timer tick.
+``--crash`` raises RuntimeError in the first timer tick.  ``--busy S`` makes the
+first tick a pure-Python loop of S seconds between the lines BUSY and BUSY DONE (a
+callback a signal must not cut short).
 """
 
 import argparse
 import os
 import sys
+import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..",
                                 "src", "r2r_control"))
@@ -24,14 +27,14 @@ from r2r_control.ros.param_table import ParameterGuard, declare_table  # noqa: E
 
 
 class DummyNode(StackNode):
-    def __init__(self, exit_after=0, status=0, crash=False):
+    def __init__(self, exit_after=0, status=0, crash=False, busy=0.0):
         super().__init__("controller")
         self.params = declare_table(self, node_table("controller"))  # before publishers
         self.guard = ParameterGuard(self, node_table("controller"), lambda c: None)
         self.pub = self.create_publisher(JointState, "dummy_out", QOS_CONTROL)
         self.sub = self.create_subscription(JointState, "dummy_in", self._echo, QOS_CONTROL)
         self.ticks = 0
-        self.exit_after, self.status, self.crash = exit_after, status, crash
+        self.exit_after, self.status, self.crash, self.busy = exit_after, status, crash, busy
         self.timer = self.create_timer(0.01, self._tick)
 
     def _echo(self, msg):
@@ -42,6 +45,12 @@ class DummyNode(StackNode):
             print("READY", flush=True)
             if self.crash:
                 raise RuntimeError("dummy crash")
+            if self.busy:
+                print("BUSY", flush=True)
+                end, n = time.monotonic() + self.busy, 0
+                while time.monotonic() < end:
+                    n += 1
+                print(f"BUSY DONE {n}", flush=True)
         self.ticks += 1
         self.pub.publish(labeled_vector(self.get_clock().now().nanoseconds, ["k_T2"],
                                         [self.params["controller.k_T2"]]))
@@ -60,10 +69,11 @@ def main(argv=None):
     ap.add_argument("--exit-after", type=int, default=0)
     ap.add_argument("--status", type=int, default=0)
     ap.add_argument("--crash", action="store_true")
+    ap.add_argument("--busy", type=float, default=0.0)
     opts = ap.parse_args(argv)
     return run_node(DummyNode, [sys.argv[0]] + ros_args, executor=opts.executor,
                     node_kwargs=dict(exit_after=opts.exit_after, status=opts.status,
-                                     crash=opts.crash))
+                                     crash=opts.crash, busy=opts.busy))
 
 
 if __name__ == "__main__":

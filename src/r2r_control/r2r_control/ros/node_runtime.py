@@ -13,8 +13,7 @@
 Exit status of :func:`run_node`:
 
 * 0 -- SIGINT / SIGTERM (rclpy's signal handlers shut the context down; the executor
-  returns or raises ``KeyboardInterrupt`` / ``ExternalShutdownException``), or
-  ``node.request_shutdown(0)``;
+  returns or raises ``ExternalShutdownException``), or ``node.request_shutdown(0)``;
 * 2 -- invalid parameters at start (:class:`ParameterError` from the node's constructor,
   or an rcl argument/params-file error raised by ``rclpy.init``), message logged at FATAL;
 * 1 -- any other exception (traceback logged);
@@ -56,6 +55,24 @@ __all__ = [
 
 EVENTS_EXECUTOR_AVAILABLE = _EventsExecutor is not None
 _SPIN_SLICE = 1.0  # s, see run_node
+
+#: Set by :func:`_note_sigint`: a SIGINT arrived while this process ran a node.
+_sigint_received = False
+
+
+def _note_sigint(signum, frame) -> None:
+    """Python-level SIGINT handler of the nodes: note the signal, raise nothing.
+
+    Installed *before* ``rclpy.init()``, so rclpy's own C handler (installed by init)
+    chains to it: rclpy shuts the context down and wakes the executor, which ends the
+    spin with ``ExternalShutdownException`` at once.  Python's default handler would
+    instead raise ``KeyboardInterrupt`` at an arbitrary bytecode -- in the recorder that
+    can be in the middle of an MCAP chunk write, and the bag closed afterwards was
+    unreadable ("Truncated record"); in EventsExecutor it can be while rclpy logs a
+    callback error, which made a ``python -m`` process kill itself with SIGINT at exit.
+    """
+    global _sigint_received
+    _sigint_received = True
 
 # ----------------------------------------------------------------------------------------
 # QoS
@@ -207,6 +224,10 @@ def run_node(node_class: Callable[..., Node], args: Optional[Sequence[str]] = No
     """
     log = rclpy.logging.get_logger(_logger_name(node_class))
     try:
+        signal.signal(signal.SIGINT, _note_sigint)   # before init: see _note_sigint
+    except ValueError:  # pragma: no cover - not the main thread (e.g. a test harness)
+        pass
+    try:
         rclpy.init(args=args)
     except (_rclpy.RCLError, _rclpy.UnknownROSArgsError, ValueError) as exc:
         # e.g. an unparsable --params-file, a mixed-type YAML sequence, a bad --ros-args.
@@ -242,7 +263,11 @@ def run_node(node_class: Callable[..., Node], args: Optional[Sequence[str]] = No
     except SystemExit as exc:  # e.g. exit_on_bad_parameters inside the constructor
         status = exc.code if isinstance(exc.code, int) else 1
     except BaseException as exc:
-        if node is not None and not starting and (
+        if _sigint_received and (node is None or not node.context.ok()):
+            # SIGINT during start-up: the context went down under the constructor
+            log.debug(f"stopped by SIGINT ({type(exc).__name__}: {exc})")
+            status = 0
+        elif node is not None and not starting and (
                 not node.context.ok() or _shutdown_race(exc, node)):
             # SIGINT/SIGTERM shut the context down while a callback was running (e.g.
             # "publisher's context is invalid" from publish()): a clean stop, not a crash.
