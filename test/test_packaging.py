@@ -204,6 +204,24 @@ def test_entry_point_importable(name, module, func):
         f'{module}.{func} (entry point {name!r}) is missing or not callable'
 
 
+CLI_MODULES = ['r2r_control.compare', 'r2r_control.report', 'r2r_control.launcher',
+               'r2r_control.bench', 'r2r_control.sweep', 'r2r_control.ros.replay_node']
+
+
+@pytest.mark.parametrize('module', CLI_MODULES)
+def test_cli_help(module):
+    """``--help`` of every command prints its usage and exits 0 (argparse raises on a
+    stray ``%`` in a help text, which once broke ``bench --help``)."""
+    if module.startswith('r2r_control.ros.'):
+        require(importlib.util.find_spec('rclpy') is not None, 'rclpy is not installed')
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(PKG_DIR)] + [p for p in os.environ.get('PYTHONPATH', '').split(os.pathsep) if p]))
+    proc = subprocess.run([sys.executable, '-m', module, '--help'], capture_output=True,
+                          text=True, timeout=60, env=env)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert 'usage:' in proc.stdout, proc.stdout[:500]
+
+
 # --- scripts -------------------------------------------------------------------
 
 SCRIPTS = ['launch_scripts/setup_env.sh', 'launch_scripts/env.sh',

@@ -1381,7 +1381,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                         help="run lengths of the scale section, s (default: 2,6 short; 60,600)")
     parser.add_argument("--domain-id", type=int, default=None,
                         help="ROS_DOMAIN_ID of the benchmark's processes (default: the "
-                             "environment's, else 101 + pid % 100)")
+                             "environment's, else 101 + pid %% 100)")
     parser.add_argument("--workdir", default=None,
                         help="keep bags and logs here (default: a temporary folder, removed)")
     # internal: the processes of the ring and of the analysis measurement
