@@ -279,6 +279,25 @@ def test_sigint_never_cuts_a_callback_short(executor):
     assert "BUSY DONE" in out, (out, err[-2000:])
 
 
+def test_set_realtime_priority_refused_leaves_normal_scheduling(monkeypatch):
+    """A refused SCHED_FIFO (no privilege) is reported, not raised, and no thread is
+    left at a priority the others lack."""
+    from r2r_control.ros import node_runtime
+    calls = []
+
+    def fake(tid, policy, param):
+        calls.append((tid, policy))
+        if policy == os.SCHED_FIFO and len(calls) > 1:
+            raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", fake)
+    out = node_runtime.set_realtime_priority(20)
+    assert out.startswith("SCHED_OTHER (refused: PermissionError"), out
+    tids = {int(t) for t in os.listdir("/proc/self/task")}
+    reset = {tid for tid, policy in calls if policy == os.SCHED_OTHER}
+    assert reset >= tids, (calls, tids)
+
+
 def test_run_node_request_shutdown_status():
     status, err = _finish(_start("--exit-after", "3", "--status", "3"), timeout=30)
     assert status == 3, err[-2000:]

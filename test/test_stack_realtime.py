@@ -94,3 +94,54 @@ def test_realtime_tension_bounded(rt_run):
           f"N, RMS error {np.sqrt(np.mean(err ** 2)):.3g} N")
     assert np.all(np.isfinite(tension))
     assert np.all(tension > 0.0) and np.all(tension < 2.0 * setpoint)
+
+
+def _fifo_permitted() -> bool:
+    """Whether a process of this user may take SCHED_FIFO (root, CAP_SYS_NICE, rtprio)."""
+    import subprocess
+    import sys
+    probe = ("import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))")
+    return subprocess.run([sys.executable, "-c", probe], capture_output=True).returncode == 0
+
+
+def _policies(pid):
+    import os
+    out = set()
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            out.add(os.sched_getscheduler(int(tid)))
+        except OSError:
+            pass
+    return out
+
+
+def test_realtime_priority(ros_env, tmp_path):
+    """``loop.realtime_priority: 10``: while the run goes on, every thread of the plant,
+    observer and controller is SCHED_FIFO and the recorder's are not; the final status
+    says so.  Where the user may not take SCHED_FIFO, the run goes on with normal
+    scheduling and the status says it was refused."""
+    import os
+    files = S.param_files(CASE)
+    bag = str(tmp_path / "bag")
+    permitted = _fifo_permitted()
+    procs = S.start_nodes(files, bag, {"loop.mode": "realtime", "loop.duration": "3.0",
+                                       "loop.realtime_priority": "10"}, ros_env,
+                          tmp_path / "logs")
+    try:
+        S.wait_for_bag_data(bag, procs)
+        seen = {n: _policies(p.pid) for n, p in procs.items()}
+        codes = S.wait_all(procs, 60.0)
+    finally:
+        S.kill_all(procs)
+    print(f"[priority] FIFO permitted: {permitted}; policies {seen}; exit codes {codes}")
+    assert codes == {n: 0 for n in S.NODES}, (codes, S.logs_text(tmp_path / "logs"))
+    status = _final_status(bag)
+    if permitted:
+        for node in ("plant", "observer", "controller"):
+            assert seen[node] == {os.SCHED_FIFO}, (node, seen[node])
+        assert os.SCHED_FIFO not in seen["recorder"], seen["recorder"]
+        assert status["scheduling"] == "SCHED_FIFO 10", status
+    else:
+        assert all(os.SCHED_FIFO not in v for v in seen.values()), seen
+        assert status["scheduling"].startswith("SCHED_OTHER (refused"), status
+    assert status["state"] == "finished", status

@@ -95,12 +95,13 @@ MODES = {
     "short": {"core_duration": 1.0, "core_rounds": 3, "ring_seconds": 0.7, "ring_rounds": 1,
               "ring_configs": ("events", "single"), "lockstep_duration": 2.0,
               "realtime_duration": 1.0, "realtime_rates": (1000.0,),
+              "realtime_priorities": (0, 50),
               "scale_lengths": (2.0, 6.0), "sweep_runs": 6, "sweep_duration": 1.0,
               "sweep_rounds": 1, "sweep_workers_max": 4},
     "full": {"core_duration": 5.0, "core_rounds": 7, "ring_seconds": 5.0, "ring_rounds": 3,
              "ring_configs": ("events", "single", "events_clock10"),
              "lockstep_duration": 10.0, "realtime_duration": 10.0,
-             "realtime_rates": (1000.0, 2000.0),
+             "realtime_rates": (1000.0, 2000.0), "realtime_priorities": (0, 50),
              "scale_lengths": (60.0, 600.0), "sweep_runs": 16, "sweep_duration": 5.0,
              "sweep_rounds": 3, "sweep_workers_max": 8},
 }
@@ -908,15 +909,15 @@ class StackBench:
         if self.watcher is None:
             self.watcher = StatusWatcher()
 
-    def run(self, label: str, mode: str, duration: float, rate_hz: float = 1000.0
-            ) -> Dict[str, Any]:
+    def run(self, label: str, mode: str, duration: float, rate_hz: float = 1000.0,
+            extra: Optional[Dict[str, str]] = None) -> Dict[str, Any]:
         self.start_watcher()
         self._n += 1
         name = f"{self._n:02d}_{label}"
         bag = os.path.join(self.workdir, "bags", name)
         os.makedirs(os.path.dirname(bag), exist_ok=True)
         overrides = {**self.base_overrides, "loop.duration": repr(float(duration)),
-                     "loop.rate_hz": repr(float(rate_hz))}
+                     "loop.rate_hz": repr(float(rate_hz)), **(extra or {})}
         timeout = 30.0 * duration + 90.0
         res = run_stack_measured(self.watcher, self.param_files, overrides, mode, bag,
                                  os.path.join(self.workdir, "logs", name), self.env, timeout)
@@ -1005,29 +1006,34 @@ def bench_realtime(stack: StackBench, cfg: Dict[str, Any]) -> Dict[str, Any]:
     from . import bagio, topics
 
     out: Dict[str, Any] = {}
-    for rate in cfg["realtime_rates"]:
-        key = f"{int(rate)}hz"
-        res = stack.run(f"realtime_{key}", "realtime", cfg["realtime_duration"], rate)
-        statuses = bagio.read_strings(res["bag"], topics.STATUS)
-        final = json.loads(statuses[-1][1]) if statuses else res["end_status"]
-        steps = max(int(final.get("step", 0)), 1)
-        out[key] = {
-            "target_hz": rate, "duration_s": res["duration"],
-            "achieved_rate_hz": final.get("achieved_rate_hz", float("nan")),
-            "achieved_over_target": final.get("achieved_rate_hz", float("nan")) / rate,
-            "late_fraction": final.get("late_fraction", float("nan")),
-            "stale_fraction": int(final.get("stale_steps", 0)) / steps,
-            "latency_ms_p50": final.get("latency_p50_ms", float("nan")),
-            "latency_ms_p99": final.get("latency_p99_ms", float("nan")),
-            "latency_p99_over_period": final.get("latency_p99_ms", float("nan")) * rate / 1e3,
-            "status_from": "bag" if statuses else "watcher", "ok": res["ok"],
-            "plant_counters": _plant_counters(res),
-            "nodes": _node_table(res), "machine": res["machine"],
-            "busiest_node": res["busiest_node"],
-        }
-        _log(f"realtime {key}: achieved {out[key]['achieved_rate_hz']:.1f} Hz, late "
-             f"{100 * out[key]['late_fraction']:.2f} %, latency p50 "
-             f"{out[key]['latency_ms_p50']:.3f} ms p99 {out[key]['latency_ms_p99']:.3f} ms")
+    for priority in cfg["realtime_priorities"]:
+        for rate in cfg["realtime_rates"]:
+            key = f"{int(rate)}hz" + (f"_fifo{priority}" if priority else "")
+            res = stack.run(f"realtime_{key}", "realtime", cfg["realtime_duration"], rate,
+                            extra={"loop.realtime_priority": str(int(priority))})
+            statuses = bagio.read_strings(res["bag"], topics.STATUS)
+            final = json.loads(statuses[-1][1]) if statuses else res["end_status"]
+            steps = max(int(final.get("step", 0)), 1)
+            out[key] = {
+                "target_hz": rate, "duration_s": res["duration"],
+                "realtime_priority": int(priority),
+                "scheduling": final.get("scheduling", "SCHED_OTHER"),
+                "achieved_rate_hz": final.get("achieved_rate_hz", float("nan")),
+                "achieved_over_target": final.get("achieved_rate_hz", float("nan")) / rate,
+                "late_fraction": final.get("late_fraction", float("nan")),
+                "stale_fraction": int(final.get("stale_steps", 0)) / steps,
+                "latency_ms_p50": final.get("latency_p50_ms", float("nan")),
+                "latency_ms_p99": final.get("latency_p99_ms", float("nan")),
+                "latency_p99_over_period": final.get("latency_p99_ms", float("nan")) * rate / 1e3,
+                "status_from": "bag" if statuses else "watcher", "ok": res["ok"],
+                "plant_counters": _plant_counters(res),
+                "nodes": _node_table(res), "machine": res["machine"],
+                "busiest_node": res["busiest_node"],
+            }
+            _log(f"realtime {key} ({out[key]['scheduling']}): achieved "
+                 f"{out[key]['achieved_rate_hz']:.1f} Hz, late "
+                 f"{100 * out[key]['late_fraction']:.2f} %, latency p50 "
+                 f"{out[key]['latency_ms_p50']:.3f} ms p99 {out[key]['latency_ms_p99']:.3f} ms")
     return out
 
 
@@ -1305,7 +1311,7 @@ def table(doc: Dict[str, Any]) -> str:
     rt = doc.get("realtime")
     if rt and "error" not in rt:
         for key, v in rt.items():
-            add("realtime", f"{key}: achieved Hz, late fraction",
+            add("realtime", f"{key} ({v.get('scheduling', 'SCHED_OTHER')}): achieved Hz, late",
                 f"{_g(v['achieved_rate_hz'], '.1f')}, late {_g(100 * v['late_fraction'], '.2f')} %",
                 f"latency p50 {_g(v['latency_ms_p50'], '.3f')} / p99 "
                 f"{_g(v['latency_ms_p99'], '.3f')} ms",

@@ -42,6 +42,8 @@ from r2r_control.ros.status import StatusFollower
 class ControllerNode(StackNode):
     """ROS 2 wrapper of :class:`r2r_control.core.controller.CascadedSMC`."""
 
+    in_control_loop = True  # loop.realtime_priority applies (run_node)
+
     def __init__(self, node_name: str = "controller"):
         super().__init__(node_name)
         self.specs = node_table("controller")

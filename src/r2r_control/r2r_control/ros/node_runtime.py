@@ -115,6 +115,33 @@ QOS_LATCHED = QoSProfile(
 # Nodes and executors
 # ----------------------------------------------------------------------------------------
 
+def set_realtime_priority(priority: int) -> str:
+    """Put every thread of this process (rclpy's and Fast DDS's) under SCHED_FIFO at
+    ``priority`` (1-98); threads created later inherit it.  Returns what was applied, e.g.
+    ``"SCHED_FIFO 50"``, or ``"SCHED_OTHER (refused: ...)"`` when the process may not (no
+    root, CAP_SYS_NICE or ``ulimit -r``); nothing is raised, the run goes on."""
+    import os
+
+    applied, refused = 0, ""
+    for tid in sorted(int(t) for t in os.listdir("/proc/self/task")):
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(int(priority)))
+            applied += 1
+        except ProcessLookupError:  # the thread ended meanwhile
+            continue
+        except OSError as exc:
+            refused = f"{type(exc).__name__}: {exc.strerror or exc}"
+            break
+    if refused:
+        for tid in sorted(int(t) for t in os.listdir("/proc/self/task")):
+            try:  # all or nothing: no thread left at a priority the others lack
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+            except OSError:
+                pass
+        return f"SCHED_OTHER (refused: {refused})"
+    return f"SCHED_FIFO {int(priority)}"
+
+
 class StackNode(Node):
     """``rclpy.node.Node`` that can end its own run: ``self.request_shutdown(status)``.
 
@@ -123,6 +150,13 @@ class StackNode(Node):
     after a web break maybe ``request_shutdown(3)``).  Safe to call from any callback;
     only the first request counts.
     """
+
+    #: The plant, observer and controller set this: ``loop.realtime_priority`` applies
+    #: to them (see :func:`run_node`), not to the recorder or tools.
+    in_control_loop = False
+
+    #: What :func:`run_node` applied for ``loop.realtime_priority`` (``""``: nothing asked).
+    scheduling = ""
 
     @property
     def shutdown_future(self) -> Future:
@@ -241,6 +275,14 @@ def run_node(node_class: Callable[..., Node], args: Optional[Sequence[str]] = No
     try:
         node = node_class(**dict(node_kwargs or {}))
         starting = False
+        priority = int(getattr(node, "params", {}).get("loop.realtime_priority", 0) or 0)
+        if priority > 0 and getattr(node, "in_control_loop", False):
+            node.scheduling = set_realtime_priority(priority)
+            if node.scheduling.startswith("SCHED_FIFO"):
+                node.get_logger().info(f"loop.realtime_priority: {node.scheduling}")
+            else:
+                node.get_logger().warn(f"loop.realtime_priority = {priority} not applied: "
+                                       f"{node.scheduling}")
         ex = make_executor(executor)
         ex.add_node(node)
         fut = getattr(node, "shutdown_future", None)

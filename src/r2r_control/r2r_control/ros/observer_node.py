@@ -38,6 +38,8 @@ from r2r_control.ros.status import StatusFollower
 class ObserverNode(StackNode):
     """ROS 2 wrapper of a disturbance observer of :mod:`r2r_control.core.observers`."""
 
+    in_control_loop = True  # loop.realtime_priority applies (run_node)
+
     def __init__(self, node_name: str = "observer"):
         super().__init__(node_name)
         self.specs = node_table("observer")

@@ -50,6 +50,8 @@ def percentile(values: List[float], q: float) -> float:
 class PlantNode(StackNode):
     """ROS 2 wrapper of the plant simulator."""
 
+    in_control_loop = True  # loop.realtime_priority applies (run_node)
+
     def __init__(self, node_name: str = "plant"):
         super().__init__(node_name)
         self.specs = node_table("plant")
@@ -167,6 +169,8 @@ class PlantNode(StackNode):
                   "web": self.plant.web_state,
                   "events": [text for _t, text in self.plant.events],
                   **{label: int(v) for label, v in self.diag.counters.items()}}
+        if self.scheduling:
+            status["scheduling"] = self.scheduling
         if self.mode == "realtime" and self.state in ("finished", "ended"):
             status.update(self.realtime_report())
         self.pub_status.publish(String(data=json.dumps(status)))
