@@ -315,6 +315,40 @@ def test_double_sigint_keeps_bag_readable(ros_env, tmp_path):
     _check_interrupted_bag(bag, S.merged_params(files, **{"loop.duration": LONG}))
 
 
+def test_plant_killed_recorder_finishes(ros_env, tmp_path):
+    """SIGKILL of the plant mid-run: no final status will ever come.  The recorder sees
+    the status publisher gone, closes a readable bag and exits 3 (INCOMPLETE) within a
+    few seconds instead of waiting for ever; observer and controller publish nothing
+    more and stop on SIGINT with 0."""
+    files = S.param_files("hgdob")
+    bag = str(tmp_path / "bag")
+    procs = S.start_nodes(files, bag, {"loop.duration": repr(LONG)}, ros_env, tmp_path / "logs")
+    try:
+        S.wait_for_bag_data(bag, procs)
+        procs["plant"].kill()
+        t0 = time.monotonic()
+        rec = S.wait_all({"recorder": procs["recorder"]}, 20.0)["recorder"]
+        waited = time.monotonic() - t0
+        rest = {n: p for n, p in procs.items() if n in ("observer", "controller")}
+        alive = {n: p.poll() is None for n, p in rest.items()}
+        for p in rest.values():
+            p.send_signal(signal.SIGINT)
+        codes = S.wait_all(rest, 15.0)
+    finally:
+        S.kill_all(procs)
+    logs = S.logs_text(tmp_path / "logs")
+    print(f"[plant killed] recorder exit {rec} {waited:.1f} s after; observer/controller "
+          f"alive {alive}, then {codes}")
+    assert rec == 3, logs
+    assert "left without a final status" in logs, logs
+    assert waited < 10.0
+    assert alive == {"observer": True, "controller": True}
+    assert codes == {"observer": 0, "controller": 0}, logs
+    data = bagio.read_bag(bag)
+    n = len(data[topics.MEASUREMENT])
+    assert n > 0 and np.all(np.isfinite(data[topics.COMMAND].effort))
+
+
 @pytest.mark.parametrize("target, inherited", [("launcher", "default"),
                                                ("launcher", "ignored"),
                                                ("group", "default")],

@@ -105,11 +105,12 @@ def _fifo_permitted() -> bool:
 
 
 def _policies(pid):
+    """{(policy, priority)} over the threads of process ``pid``."""
     import os
     out = set()
     for tid in os.listdir(f"/proc/{pid}/task"):
         try:
-            out.add(os.sched_getscheduler(int(tid)))
+            out.add((os.sched_getscheduler(int(tid)), os.sched_getparam(int(tid)).sched_priority))
         except OSError:
             pass
     return out
@@ -117,8 +118,8 @@ def _policies(pid):
 
 def test_realtime_priority(ros_env, tmp_path):
     """``loop.realtime_priority: 10``: while the run goes on, every thread of the plant,
-    observer and controller is SCHED_FIFO and the recorder's are not; the final status
-    says so.  Where the user may not take SCHED_FIFO, the run goes on with normal
+    observer and controller is SCHED_FIFO 10, the recorder's SCHED_FIFO 9; the final
+    status says so.  Where the user may not take SCHED_FIFO, the run goes on with normal
     scheduling and the status says it was refused."""
     import os
     files = S.param_files(CASE)
@@ -138,10 +139,10 @@ def test_realtime_priority(ros_env, tmp_path):
     status = _final_status(bag)
     if permitted:
         for node in ("plant", "observer", "controller"):
-            assert seen[node] == {os.SCHED_FIFO}, (node, seen[node])
-        assert os.SCHED_FIFO not in seen["recorder"], seen["recorder"]
+            assert seen[node] == {(os.SCHED_FIFO, 10)}, (node, seen[node])
+        assert seen["recorder"] == {(os.SCHED_FIFO, 9)}, seen["recorder"]
         assert status["scheduling"] == "SCHED_FIFO 10", status
     else:
-        assert all(os.SCHED_FIFO not in v for v in seen.values()), seen
+        assert all(policy != os.SCHED_FIFO for v in seen.values() for policy, _ in v), seen
         assert status["scheduling"].startswith("SCHED_OTHER (refused"), status
     assert status["state"] == "finished", status

@@ -217,12 +217,17 @@ LOOP_PARAMS: Tuple[ParamSpec, ...] = (
               "the current sample has arrived (reproducible, as fast as the nodes go); "
               "'realtime': every node runs on wall-clock time at loop.rate_hz.",
               choices=("lockstep", "realtime")),
+    _d("loop.linger_timeout", 5.0, "s",
+       "At the end of a run, the plant, observer and controller exit once every reader "
+       "(the recorder) has acknowledged every message they published, but at most this "
+       "long after the end (a stopped or dead reader).", 0.0, 3600.0),
     ParamSpec("loop.realtime_priority", INTEGER, 0, "",
               "0: normal scheduling. 1-98: the plant, observer and controller processes run "
               "every thread under SCHED_FIFO at this priority (what a real drive does; needs "
               "root, CAP_SYS_NICE or an rtprio limit, otherwise a warning and normal "
-              "scheduling). The recorder keeps normal scheduling. Measured: late commands "
-              "at 1 kHz 2.0 % -> 0.8 %.", 0, 98),
+              "scheduling). The recorder runs one priority lower: whenever the loop waits, "
+              "before any normal process. Measured: late commands at 1 kHz 6.7 % -> 0.5 %.",
+              0, 98),
 )
 
 PLANT_PARAMS: Tuple[ParamSpec, ...] = (

@@ -42,7 +42,7 @@ from r2r_control.ros.status import StatusFollower
 class ControllerNode(StackNode):
     """ROS 2 wrapper of :class:`r2r_control.core.controller.CascadedSMC`."""
 
-    in_control_loop = True  # loop.realtime_priority applies (run_node)
+    realtime_priority_offset = 0  # loop.realtime_priority itself (see run_node)
 
     def __init__(self, node_name: str = "controller"):
         super().__init__(node_name)
@@ -57,7 +57,8 @@ class ControllerNode(StackNode):
         sub_est = self.create_subscription(JointState, topics.ESTIMATE, self._on_estimate,
                                            QOS_CONTROL)
         self.status = StatusFollower(
-            self, before_end=lambda: self.diag.publish_if_changed(force=True))
+            self, before_end=lambda: self.diag.publish_if_changed(force=True),
+            linger=self.params["loop.linger_timeout"])
         # lockstep with an observer: hear the observer before the plant can start
         needed = [sub_est] if (self.lockstep and self.params["controller.use_observer"]) else []
         self.when_matched(needed, lambda: self.create_subscription(

@@ -35,7 +35,9 @@ from builtin_interfaces.msg import Time
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.duration import Duration
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
+                       ReliabilityPolicy)
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
 
@@ -48,7 +50,7 @@ except ImportError:  # pragma: no cover - older rclpy
     _EventsExecutor = None
 
 __all__ = [
-    "QOS_CONTROL", "QOS_PUBLISH", "QOS_LATCHED", "StackNode", "make_executor", "run_node",
+    "QOS_CONTROL", "QOS_PUBLISH", "QOS_LATCHED", "QOS_STATUS", "QOS_STATUS_WATCH", "StackNode", "make_executor", "run_node",
     "make_joint_state", "stamp_to_ns", "ns_to_stamp", "labeled_vector", "read_labeled",
     "EVENTS_EXECUTOR_AVAILABLE",
 ]
@@ -110,6 +112,30 @@ QOS_LATCHED = QoSProfile(
     depth=1,
 )
 
+#: ``/r2r/status`` publishers (the plant, the replay): latched, and alive by DDS
+#: liveliness (AUTOMATIC, 1 s lease), so that the recorder learns within about a second
+#: that a plant died without its final status (the graph keeps a SIGKILLed participant
+#: for ~20 s).  Subscribers asking for no lease (QOS_LATCHED) match it as before.
+QOS_STATUS = QoSProfile(
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    liveliness=LivelinessPolicy.AUTOMATIC,
+    liveliness_lease_duration=Duration(seconds=1.0),
+)
+
+#: The recorder's ``/r2r/status`` subscription: requests a 2 s lease (>= the offered
+#: 1 s, so it matches) and hence gets liveliness events.
+QOS_STATUS_WATCH = QoSProfile(
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    liveliness=LivelinessPolicy.AUTOMATIC,
+    liveliness_lease_duration=Duration(seconds=2.0),
+)
+
 
 # ----------------------------------------------------------------------------------------
 # Nodes and executors
@@ -151,9 +177,12 @@ class StackNode(Node):
     only the first request counts.
     """
 
-    #: The plant, observer and controller set this: ``loop.realtime_priority`` applies
-    #: to them (see :func:`run_node`), not to the recorder or tools.
-    in_control_loop = False
+    #: ``loop.realtime_priority`` minus this is the SCHED_FIFO priority :func:`run_node`
+    #: gives the node (None: normal scheduling whatever the parameter says).  The
+    #: plant, observer and controller take the priority itself (0), the recorder one
+    #: below (1): it runs whenever the loop waits and never delays it, and it still
+    #: comes before any normal process of the machine.
+    realtime_priority_offset: Optional[int] = None
 
     #: What :func:`run_node` applied for ``loop.realtime_priority`` (``""``: nothing asked).
     scheduling = ""
@@ -173,6 +202,46 @@ class StackNode(Node):
             log = self.get_logger().info if status == 0 else self.get_logger().error
             log(f"shutting down (status {status}): {reason}")
         fut.set_result(int(status))
+
+    def shutdown_when_delivered(self, status: int = 0, reason: str = "",
+                                max_wait: float = 5.0, min_wait: float = 0.2,
+                                poll: float = 0.02) -> None:
+        """``request_shutdown(status, reason)`` once every reliable reader (the recorder
+        above all) has acknowledged every message this node published, but not before
+        ``min_wait`` nor after ``max_wait`` seconds of wall time.
+
+        A process that ends earlier takes the samples a slow reader has not yet fetched
+        with it: its writer history is gone.  ``max_wait`` (``loop.linger_timeout``)
+        bounds the wait for a reader that is stopped or dead.
+        """
+        from rclpy.clock import Clock, ClockType
+
+        start = time.monotonic()
+        state = {"timer": None}
+        now_only = Duration(seconds=0)
+
+        def check() -> None:
+            waited = time.monotonic() - start
+            if waited < min_wait:
+                return
+            delivered = True
+            for pub in list(self.publishers):
+                try:
+                    if not pub.wait_for_all_acked(now_only):
+                        delivered = False
+                        break
+                except Exception:  # noqa: BLE001 - a destroyed publisher has nothing left
+                    continue
+            if delivered or waited >= max_wait:
+                state["timer"].cancel()
+                if not delivered:
+                    self.get_logger().warn(
+                        f"a reader has not acknowledged every message after {waited:.1f} s "
+                        "(loop.linger_timeout): exiting anyway")
+                self.request_shutdown(status, reason)
+
+        state["timer"] = self.create_timer(poll, check,
+                                           clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def when_matched(self, subscriptions, then: Callable[[], None], settle: float = 0.25,
                      poll: float = 0.02) -> None:
@@ -276,7 +345,9 @@ def run_node(node_class: Callable[..., Node], args: Optional[Sequence[str]] = No
         node = node_class(**dict(node_kwargs or {}))
         starting = False
         priority = int(getattr(node, "params", {}).get("loop.realtime_priority", 0) or 0)
-        if priority > 0 and getattr(node, "in_control_loop", False):
+        offset = getattr(node, "realtime_priority_offset", None)
+        if priority > 0 and offset is not None:
+            priority = max(1, priority - offset)
             node.scheduling = set_realtime_priority(priority)
             if node.scheduling.startswith("SCHED_FIFO"):
                 node.get_logger().info(f"loop.realtime_priority: {node.scheduling}")

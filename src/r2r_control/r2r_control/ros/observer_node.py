@@ -38,7 +38,7 @@ from r2r_control.ros.status import StatusFollower
 class ObserverNode(StackNode):
     """ROS 2 wrapper of a disturbance observer of :mod:`r2r_control.core.observers`."""
 
-    in_control_loop = True  # loop.realtime_priority applies (run_node)
+    realtime_priority_offset = 0  # loop.realtime_priority itself (see run_node)
 
     def __init__(self, node_name: str = "observer"):
         super().__init__(node_name)
@@ -57,7 +57,8 @@ class ObserverNode(StackNode):
             needed.append(self.create_subscription(JointState, topics.INTERNALS,
                                                    self._on_internals, QOS_CONTROL))
         self.status = StatusFollower(
-            self, before_end=lambda: self.diag.publish_if_changed(force=True))
+            self, before_end=lambda: self.diag.publish_if_changed(force=True),
+            linger=self.params["loop.linger_timeout"])
         # lockstep fuzzy: hear the controller's surfaces before the plant can start
         self.when_matched(needed if self.lockstep else [], lambda: self.create_subscription(
             JointState, topics.MEASUREMENT, self._on_measurement, QOS_CONTROL))

@@ -32,7 +32,7 @@ from r2r_control.core.plant import Plant, PlantConfig
 from r2r_control.core.signals import Sinusoid
 from r2r_control.ros.messages import (BadMessage, Diagnostics, command_from_msg,
                                       measurement_msg, truth_msg)
-from r2r_control.ros.node_runtime import (QOS_CONTROL, QOS_LATCHED, QOS_PUBLISH, StackNode,
+from r2r_control.ros.node_runtime import (QOS_CONTROL, QOS_PUBLISH, QOS_STATUS, StackNode,
                                           ns_to_stamp,
                                           run_node)
 from r2r_control.ros.param_table import ParameterGuard, declare_table
@@ -50,7 +50,7 @@ def percentile(values: List[float], q: float) -> float:
 class PlantNode(StackNode):
     """ROS 2 wrapper of the plant simulator."""
 
-    in_control_loop = True  # loop.realtime_priority applies (run_node)
+    realtime_priority_offset = 0  # loop.realtime_priority itself (see run_node)
 
     def __init__(self, node_name: str = "plant"):
         super().__init__(node_name)
@@ -66,7 +66,7 @@ class PlantNode(StackNode):
 
         self.pub_meas = self.create_publisher(JointState, topics.MEASUREMENT, QOS_PUBLISH)
         self.pub_truth = self.create_publisher(JointState, topics.TRUTH, QOS_PUBLISH)
-        self.pub_status = self.create_publisher(String, topics.STATUS, QOS_LATCHED)
+        self.pub_status = self.create_publisher(String, topics.STATUS, QOS_STATUS)
         self.pub_clock = (self.create_publisher(ClockMsg, topics.CLOCK, QOS_PUBLISH)
                           if self.mode == "lockstep" else None)
         self.create_subscription(JointState, topics.COMMAND, self._on_command, QOS_CONTROL)
@@ -272,8 +272,8 @@ class PlantNode(StackNode):
                      f"{100 * r['late_fraction']:.2f} %, latency p50 {r['latency_p50_ms']:.3f} ms"
                      f" p99 {r['latency_p99_ms']:.3f} ms")
         log(text)
-        # give the last messages time to leave before the process ends
-        self._grace = self.create_timer(0.5, lambda: self.request_shutdown(0), clock=self.steady)
+        # exit once the recorder has every message (the writer history goes with us)
+        self.shutdown_when_delivered(0, max_wait=self.params["loop.linger_timeout"])
 
 
 def main(args=None) -> int:

@@ -28,6 +28,7 @@ import time
 from typing import Any, Dict, Optional
 
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_parameter_events)
 from rcl_interfaces.msg import ParameterEvent
@@ -38,7 +39,7 @@ from std_msgs.msg import String
 from r2r_control import topics
 from r2r_control.bagio import BagError, BagWriter
 from r2r_control.core.parameters import ParameterError, node_table
-from r2r_control.ros.node_runtime import QOS_LATCHED, StackNode, run_node
+from r2r_control.ros.node_runtime import QOS_LATCHED, QOS_STATUS_WATCH, StackNode, run_node
 from r2r_control.ros.param_table import ParameterGuard, declare_table
 from r2r_control.ros.status import END_STATES, parse_status
 
@@ -62,6 +63,8 @@ def default_bag_path(label: str = "run") -> str:
 
 class RecorderNode(StackNode):
     """Raw-subscribes to the stack's topics and writes them to a bag."""
+
+    realtime_priority_offset = 1  # one below the loop nodes (see run_node)
 
     def __init__(self, node_name: str = "recorder"):
         super().__init__(node_name)
@@ -97,8 +100,12 @@ class RecorderNode(StackNode):
         for topic, msgtype in topics.RECORDED_TOPICS.items():
             latched = topic in topics.LATCHED_TOPICS
             self.writer.add_topic(topic, msgtype, latched=latched)
+            events = None
             if topic == topics.PARAMETER_EVENTS:
                 qos = qos_profile_parameter_events
+            elif topic == topics.STATUS:
+                qos = QOS_STATUS_WATCH
+                events = SubscriptionEventCallbacks(liveliness=self._on_plant_liveliness)
             elif latched:
                 qos = QOS_LATCHED
             else:
@@ -106,13 +113,19 @@ class RecorderNode(StackNode):
             if topic == topics.MEASUREMENT:
                 continue        # subscribed last: the plant starts when it sees this one
             sub = self.create_subscription(_TYPES[msgtype], topic,
-                                           self._callback(topic, msgtype), qos, raw=True)
+                                           self._callback(topic, msgtype), qos, raw=True,
+                                           event_callbacks=events)
             if topic in wait_for:
                 needed.append(sub)
         self.when_matched(needed, lambda: self.create_subscription(
             JointState, topics.MEASUREMENT,
             self._callback(topics.MEASUREMENT, topics.JOINT_STATE), QOS_RECORD, raw=True))
         self._finish_timer = None
+        # a plant that ends without a final status we heard (killed, or we were starved
+        # while it lingered) must not leave the recorder waiting for ever
+        self._plant_seen = False
+        self._plant_lost = False
+        self._plant_watch = self.create_timer(0.5, self._watch_plant, clock=self.steady)
         self.get_logger().info(f"recording {len(topics.RECORDED_TOPICS)} topics to {self.path} "
                                f"({p['recorder.storage']})")
 
@@ -152,6 +165,28 @@ class RecorderNode(StackNode):
             self._end_status = status
             self._end_wall = time.perf_counter()
             self._finish_timer = self.create_timer(0.05, self._maybe_finish, clock=self.steady)
+
+    def _on_plant_liveliness(self, event) -> None:
+        """DDS liveliness of the /r2r/status publishers (the plant offers a 1 s lease)."""
+        if event.alive_count > 0:
+            self._plant_seen, self._plant_lost = True, False
+        elif self._plant_seen:
+            self._plant_lost = True
+
+    def _watch_plant(self) -> None:
+        if self._end_status is not None or self.writer is None:
+            self._plant_watch.cancel()
+            return
+        if not self._plant_lost and self.count_publishers(topics.STATUS) > 0:
+            self._plant_seen = True
+            return
+        # the plant is gone (liveliness lost, or it left the graph): finish once quiet
+        if self._plant_seen and time.perf_counter() - self._last_message_wall >= 1.0:
+            self._plant_watch.cancel()
+            self.close()
+            self.request_shutdown(
+                3, f"bag {self.path} is INCOMPLETE: the plant left without a final status "
+                   f"(recorded {self.counts[topics.MEASUREMENT]} measurements)")
 
     def _maybe_finish(self) -> None:
         now = time.perf_counter()

@@ -347,7 +347,11 @@ def replay(node, plan: Plan, args) -> Tuple[int, Dict[str, int], float]:
     """Publish the bag; return (exit status, messages per topic, wall time of the
     publishing phase in s)."""
     log = node.get_logger()
+    from r2r_control.ros.node_runtime import QOS_STATUS
+
+    # /r2r/status as the plant offers it (with its liveliness lease), whatever the bag says
     pubs = {t: node.create_publisher(plan.classes[t], t,
+                                     QOS_STATUS if t == topics.STATUS else
                                      qos_profile(plan.qos_source.get(t), args.depth))
             for t in plan.types}
     if not _wait_for_subscribers(node, pubs[plan.wait_topic], plan, args):

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 from typing import Any, Callable, Dict, Optional
 
-from rclpy.clock import Clock, ClockType
 from std_msgs.msg import String
 
 from r2r_control import topics
@@ -25,18 +24,20 @@ def parse_status(text: str) -> Dict[str, Any]:
 
 class StatusFollower:
     """Subscribes to the latched ``/r2r/status``; when the run is over, calls ``on_end``
-    (default: ``node.request_shutdown(0)`` after ``grace`` seconds of wall time, so that
-    the node's last messages leave first)."""
+    (default: the node shuts down once its readers have acknowledged every message it
+    published, at least ``grace`` and at most ``linger`` seconds of wall time later; see
+    :meth:`StackNode.shutdown_when_delivered`)."""
 
     def __init__(self, node, on_end: Optional[Callable[[Dict[str, Any]], None]] = None,
-                 grace: float = 0.3, before_end: Optional[Callable[[], None]] = None):
+                 grace: float = 0.3, before_end: Optional[Callable[[], None]] = None,
+                 linger: float = 5.0):
         self.node = node
         self.latest: Dict[str, Any] = {}
         self._on_end = on_end
         self._before_end = before_end
         self._grace = grace
+        self._linger = linger
         self._ended = False
-        self._timer = None
         node.create_subscription(String, topics.STATUS, self._on_status, QOS_LATCHED)
 
     def _on_status(self, msg: String) -> None:
@@ -49,9 +50,8 @@ class StatusFollower:
         if self._on_end is not None:
             self._on_end(self.latest)
             return
-        self._timer = self.node.create_timer(
-            self._grace, lambda: self.node.request_shutdown(0, "the run is over"),
-            clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.node.shutdown_when_delivered(0, "the run is over", max_wait=self._linger,
+                                          min_wait=self._grace)
 
     @property
     def ended(self) -> bool:
