@@ -204,5 +204,5 @@
     recorder.storage: "mcap"
     # Comma-separated topics that must have a publisher before the recorder subscribes to /r2r/measurement (and so lets a lockstep plant start): nothing of the run is missed. Empty: record whatever comes. Allowed: any. Fixed for a run.
     recorder.wait_for_topics: "/r2r/command,/r2r/disturbance_estimate,/r2r/controller/internals,/r2r/truth"
-    # After the plant reports the end of the run, wait at most this long (wall clock) for the last messages before closing the bag. [s] Allowed: (0, 3600] s. Fixed for a run.
-    recorder.finish_timeout: 5.0
+    # After the plant reports the end of the run, the recorder closes the bag once every measurement is in and the other nodes have left (they leave when the recorder has acknowledged all they sent, see loop.linger_timeout), or at the latest after this long (wall clock). Keep it above loop.linger_timeout. [s] Allowed: (0, 3600] s. Fixed for a run.
+    recorder.finish_timeout: 10.0

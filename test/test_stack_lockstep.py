@@ -198,9 +198,11 @@ def test_any_start_order(order, ros_env, tmp_path):
 
 @pytest.mark.xfail(strict=False, reason=(
     "known limitation (measured, not fixed): after a 2 s SIGSTOP of the recorder, the "
-    "deep publisher history (10 000) usually brings every sample back, but Fast DDS "
-    "sometimes does not resend one topic to the stalled reader (seen: 8 commands missing, "
-    "once 3461 estimates); the recorder then exits 3 with an INCOMPLETE message"))
+    "deep publisher history (10 000) brings every sample back in about 14 of 15 runs; in "
+    "the others Fast DDS does not repair one topic for the reader that stalled (seen: "
+    "3439 of 4001 estimates missing, also with UDPv4 only): its publisher waits "
+    "loop.linger_timeout for the acknowledgements, warns and exits, and the bag lacks "
+    "those samples"))
 def test_recorder_stall_loses_no_sample(ros_env, tmp_path):
     """A recorder that stalls for 2 s of wall time mid-run still records every sample
     (the loop goes on meanwhile: even on a loaded machine it makes > 100 samples/s)."""

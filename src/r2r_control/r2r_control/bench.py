@@ -95,13 +95,14 @@ MODES = {
     "short": {"core_duration": 1.0, "core_rounds": 3, "ring_seconds": 0.7, "ring_rounds": 1,
               "ring_configs": ("events", "single"), "lockstep_duration": 2.0,
               "realtime_duration": 1.0, "realtime_rates": (1000.0,),
-              "realtime_priorities": (0, 50),
+              "realtime_priorities": (0, 50), "lockstep_priority": 50,
               "scale_lengths": (2.0, 6.0), "sweep_runs": 6, "sweep_duration": 1.0,
               "sweep_rounds": 1, "sweep_workers_max": 4},
     "full": {"core_duration": 5.0, "core_rounds": 7, "ring_seconds": 5.0, "ring_rounds": 3,
              "ring_configs": ("events", "single", "events_clock10"),
              "lockstep_duration": 10.0, "realtime_duration": 10.0,
              "realtime_rates": (1000.0, 2000.0), "realtime_priorities": (0, 50),
+             "lockstep_priority": 50,
              "scale_lengths": (60.0, 600.0), "sweep_runs": 16, "sweep_duration": 5.0,
              "sweep_rounds": 3, "sweep_workers_max": 8},
 }
@@ -999,6 +1000,22 @@ def bench_lockstep(stack: StackBench, cfg: Dict[str, Any],
                 res["cycles_per_s"] / transport["events_clock10"]["cycles_per_s"])
         out["cycle_us"] = 1e6 / res["cycles_per_s"]
         out["ring_cycle_us_p50"] = ring["rtt_us_p50"]
+    prio = int(cfg.get("lockstep_priority", 0))
+    if prio:
+        # the same run with loop.realtime_priority: the chain is never kept waiting by
+        # the recorder or by other processes of the machine
+        fifo = stack.run(f"lockstep_fifo{prio}", "lockstep", cfg["lockstep_duration"],
+                         extra={"loop.realtime_priority": str(prio)})
+        key = f"fifo{prio}"
+        out[key] = {"cycles_per_s": fifo["cycles_per_s"], "ok": fifo["ok"],
+                    "scheduling": fifo.get("end_status", {}).get("scheduling", "SCHED_OTHER"),
+                    "over_normal": fifo["cycles_per_s"] / res["cycles_per_s"],
+                    "nodes": _node_table(fifo), "machine": fifo["machine"]}
+        if transport and "events" in transport:
+            out[key]["ratio_to_ring_events"] = (fifo["cycles_per_s"]
+                                                / transport["events"]["cycles_per_s"])
+        _log(f"lockstep {key} ({out[key]['scheduling']}): {fifo['cycles_per_s']:.0f} cycles/s, "
+             f"{out[key]['over_normal']:.2f} x normal scheduling")
     return out
 
 
@@ -1295,6 +1312,11 @@ def table(doc: Dict[str, Any]) -> str:
         add("lockstep", f"node stack (4 nodes, {lk['cycles']} steps), cycles/s",
             _g(lk["cycles_per_s"], ".0f"), "",
             f"{_g(lk.get('ratio_to_ring_events'), '.2f')} x ring events")
+        for key in [k for k in lk if k.startswith("fifo")]:
+            v = lk[key]
+            add("lockstep", f"same with loop.realtime_priority ({v['scheduling']})",
+                _g(v["cycles_per_s"], ".0f"), f"{_g(v['over_normal'], '.2f')} x normal",
+                f"{_g(v.get('ratio_to_ring_events'), '.2f')} x ring events")
         cpu = ", ".join(f"{n} {_g(v.get('cpu_cores'), '.2f')}" for n, v in lk["nodes"].items())
         add("lockstep", "CPU cores per node during the loop", cpu, "",
             f"machine busy {_g(lk['machine']['busy_cores'], '.2f')} of "

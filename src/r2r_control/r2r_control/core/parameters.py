@@ -432,9 +432,11 @@ RECORDER_PARAMS: Tuple[ParamSpec, ...] = (
               "Comma-separated topics that must have a publisher before the recorder subscribes "
               "to /r2r/measurement (and so lets a lockstep plant start): nothing of the run is "
               "missed. Empty: record whatever comes."),
-    _d("recorder.finish_timeout", 5.0, "s",
-       "After the plant reports the end of the run, wait at most this long (wall clock) for "
-       "the last messages before closing the bag.", 0.0, 3600.0, positive=True),
+    _d("recorder.finish_timeout", 10.0, "s",
+       "After the plant reports the end of the run, the recorder closes the bag once every "
+       "measurement is in and the other nodes have left (they leave when the recorder has "
+       "acknowledged all they sent, see loop.linger_timeout), or at the latest after this "
+       "long (wall clock). Keep it above loop.linger_timeout.", 0.0, 3600.0, positive=True),
 )
 
 GROUPS: Dict[str, Tuple[ParamSpec, ...]] = {

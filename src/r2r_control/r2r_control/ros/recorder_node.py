@@ -189,6 +189,10 @@ class RecorderNode(StackNode):
                    f"(recorded {self.counts[topics.MEASUREMENT]} measurements)")
 
     def _maybe_finish(self) -> None:
+        """Close the bag once the run is over and everything is in: the measurements
+        are complete, the producers have left the graph (they leave only when this
+        reader has acknowledged all they sent: StackNode.shutdown_when_delivered) and
+        nothing came for 0.2 s; or ``recorder.finish_timeout`` after the end."""
         now = time.perf_counter()
         # samples the plant dropped on purpose (fault injection) never come
         expected = (int(self._end_status.get("samples", 0))
@@ -196,7 +200,9 @@ class RecorderNode(StackNode):
         complete = self.counts[topics.MEASUREMENT] >= expected
         quiet = now - self._last_message_wall >= 0.2
         timed_out = now - self._end_wall >= self.params["recorder.finish_timeout"]
-        if (complete and quiet) or timed_out:
+        producers_left = complete and quiet and not any(
+            self.count_publishers(t) for t in topics.SIGNAL_TOPICS)
+        if producers_left or timed_out:
             self._finish_timer.cancel()
             self.close()
             if timed_out and not complete:
