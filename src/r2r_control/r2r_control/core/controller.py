@@ -36,14 +36,13 @@ dW_rd/dt is exact: v_ref is piecewise linear and dr_r/dt follows eq. 12.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any, Mapping, NamedTuple, Optional
 
 from .model import R2RModel, R2RParameters
 from .observers import DisturbanceEstimate, ZERO_ESTIMATE
 from .plant import Measurement, sample_period
-from .safety import SafetyLimits, SafetySupervisor
+from .safety import SafetyLimits, SafetySupervisor, supervise
 from .signals import PiecewiseLinear
 
 SIGN = "sign"
@@ -220,14 +219,8 @@ class CascadedSMC:
                    - g.k_u2 * S_u) / g_u
         M_u = min(max(M_u_raw, -self._lim_u), self._lim_u)
 
-        safe = 0.0
-        if self.safety is not None:
-            self.safety.observe(m.t, T)
-            if self.safety.safe:
-                M_u, M_r = self.safety.ramp(self._last_torques)
-                safe = 1.0
-        if not (math.isfinite(M_u) and math.isfinite(M_r)):
-            raise FloatingPointError(f"controller produced a non-finite torque at t = {m.t}")
+        M_u, M_r, safe = supervise(self.safety, m.t, T, M_u, M_r, self._last_torques,
+                                   "controller")
         self._last_torques = (M_u, M_r)
         return ControlOutput(m.t, M_u, M_r, S_T, S_u, S_r, W_ud, dW_ud, W_rd, dW_rd,
                              T_ref, v_ref, M_u_raw, M_r_raw, safe)

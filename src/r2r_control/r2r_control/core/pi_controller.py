@@ -25,7 +25,6 @@ W_ud/W_rd = speed references) so that every tool reads PI runs like SMC runs.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any, Mapping, Optional
 
@@ -33,7 +32,7 @@ from .controller import ControlOutput
 from .model import R2RModel, R2RParameters
 from .observers import DisturbanceEstimate
 from .plant import Measurement, sample_period
-from .safety import SafetyLimits, SafetySupervisor
+from .safety import SafetyLimits, SafetySupervisor, supervise
 from .signals import PiecewiseLinear
 
 
@@ -131,14 +130,8 @@ class PIController:
             self._i_u += h * e_u
             self._i_T += h * S_T
 
-        safe = 0.0
-        if self.safety is not None:
-            self.safety.observe(m.t, T)
-            if self.safety.safe:
-                M_u, M_r = self.safety.ramp(self._last_torques)
-                safe = 1.0
-        if not (math.isfinite(M_u) and math.isfinite(M_r)):
-            raise FloatingPointError(f"PI controller produced a non-finite torque at t = {m.t}")
+        M_u, M_r, safe = supervise(self.safety, m.t, T, M_u, M_r, self._last_torques,
+                                   "PI controller")
         self._last_torques = (M_u, M_r)
         return ControlOutput(m.t, M_u, M_r, S_T, w_u - W_ud, w_r - W_rd, W_ud, dW_ud, W_rd,
                              dW_rd, T_ref, v_ref, M_u_raw, M_r_raw, safe)

@@ -123,3 +123,24 @@ class SafetySupervisor:
 
         self._torques = (towards_zero(self._torques[0]), towards_zero(self._torques[1]))
         return self._torques
+
+
+def supervise(safety: Optional["SafetySupervisor"], t: float, tension: float, M_u: float,
+              M_r: float, last_torques: Tuple[float, float], who: str
+              ) -> Tuple[float, float, float]:
+    """The last stage of both controllers: the safe action overrides the torques.
+
+    Returns ``(M_u, M_r, safe)`` with ``safe`` 1.0 while the safe action (torques ramped
+    from ``last_torques`` towards zero) is on, else 0.0.  Raises ``FloatingPointError``
+    for a non-finite torque (``who`` names the controller), which the callers never
+    publish.
+    """
+    safe = 0.0
+    if safety is not None:
+        safety.observe(t, tension)
+        if safety.safe:
+            M_u, M_r = safety.ramp(last_torques)
+            safe = 1.0
+    if not (math.isfinite(M_u) and math.isfinite(M_r)):
+        raise FloatingPointError(f"{who} produced a non-finite torque at t = {t}")
+    return M_u, M_r, safe

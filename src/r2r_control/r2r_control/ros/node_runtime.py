@@ -112,29 +112,24 @@ QOS_LATCHED = QoSProfile(
     depth=1,
 )
 
+def _alive_latched(lease_s: float) -> QoSProfile:
+    """QOS_LATCHED with AUTOMATIC liveliness and a lease of ``lease_s`` seconds."""
+    return QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                      history=HistoryPolicy.KEEP_LAST, depth=1,
+                      liveliness=LivelinessPolicy.AUTOMATIC,
+                      liveliness_lease_duration=Duration(seconds=lease_s))
+
+
 #: ``/r2r/status`` publishers (the plant, the replay): latched, and alive by DDS
-#: liveliness (AUTOMATIC, 1 s lease), so that the recorder learns within about a second
-#: that a plant died without its final status (the graph keeps a SIGKILLed participant
-#: for ~20 s).  Subscribers asking for no lease (QOS_LATCHED) match it as before.
-QOS_STATUS = QoSProfile(
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-    liveliness=LivelinessPolicy.AUTOMATIC,
-    liveliness_lease_duration=Duration(seconds=1.0),
-)
+#: liveliness (1 s lease), so that the recorder learns within about a second that a plant
+#: died without its final status (the graph keeps a SIGKILLed participant for ~20 s).
+#: Subscribers asking for no lease (QOS_LATCHED) match it as before.
+QOS_STATUS = _alive_latched(1.0)
 
 #: The recorder's ``/r2r/status`` subscription: requests a 2 s lease (>= the offered
 #: 1 s, so it matches) and hence gets liveliness events.
-QOS_STATUS_WATCH = QoSProfile(
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-    liveliness=LivelinessPolicy.AUTOMATIC,
-    liveliness_lease_duration=Duration(seconds=2.0),
-)
+QOS_STATUS_WATCH = _alive_latched(2.0)
 
 
 # ----------------------------------------------------------------------------------------

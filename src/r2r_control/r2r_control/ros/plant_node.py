@@ -209,13 +209,7 @@ class PlantNode(StackNode):
         if stamp != self.plant.t_ns:
             self.diag.bump("ignored_commands")  # a duplicate or an answer to a re-sent sample
             return
-        if self.plant.step_index >= self.n_steps:
-            self._finish("finished", None)
-            return
-        reason = self.plant.step(m_u, m_r)
-        self._publish_sample()
-        if reason:
-            self._finish("ended", reason)
+        self._advance(m_u, m_r)
 
     # -- real time -------------------------------------------------------------------------------
     def _tick(self) -> None:
@@ -233,6 +227,11 @@ class PlantNode(StackNode):
             if self.plant.step_index > 0:
                 self.get_logger().warn("no fresh torque command: drives at zero torque",
                                        throttle_duration_sec=1.0)
+        self._advance(m_u, m_r)
+
+    def _advance(self, m_u: float, m_r: float) -> None:
+        """Hold (m_u, m_r) over [t_k, t_k+1], integrate and publish sample k+1; the run
+        finishes after ``loop.duration`` and ends when the plant says so (core, break)."""
         if self.plant.step_index >= self.n_steps:
             self._finish("finished", None)
             return
