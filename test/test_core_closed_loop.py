@@ -184,3 +184,20 @@ def test_tension_set_point_step_is_tracked(observer, bound):
     assert err[t >= 3.0].max() < bound
     assert np.mean(T[t >= 3.0]) == pytest.approx(60.0, abs=bound)
     assert T.max() < 61.0                                   # no large overshoot
+
+
+def test_simulate_row_chunks_do_not_change_results(monkeypatch):
+    """simulate() packs its rows into arrays every _CHUNK samples: a chunk of 7 gives
+    exactly the series of the default chunk (values, order and length)."""
+    from r2r_control.core import simulation
+
+    params = {"loop.duration": 0.05, "observer.type": "hgdob"}
+    ref = simulation.simulate(params)
+    monkeypatch.setattr(simulation, "_CHUNK", 7)
+    got = simulation.simulate(params)
+    for group in ("measurement", "truth", "estimate", "control"):
+        a, b = getattr(ref, group), getattr(got, group)
+        assert a.keys() == b.keys()
+        for key in a:
+            assert len(a[key]) == 51
+            np.testing.assert_array_equal(a[key], b[key])

@@ -661,3 +661,19 @@ def test_one_substep_is_converged():
     err = np.max(np.abs(one.truth["tension"] - ref.truth["tension"]))
     assert err < 1e-6
     assert err < 0.01 * ref.summary["tension_rms"]
+
+
+def test_coefficient_cache_matches_fresh_computation():
+    """R2RModel keeps its last coefficients; asking for other radii and back must give
+    exactly what a fresh model computes (the cache is keyed on both radii)."""
+    from r2r_control.core import parameters as P
+    from r2r_control.core.model import R2RModel, R2RParameters
+
+    params = R2RParameters.from_flat(P.defaults())
+    model = R2RModel(params)
+    radii = [(0.1, 0.05), (0.1, 0.0501), (0.0999, 0.05), (0.1, 0.05)]
+    for r_u, r_r in radii:
+        got = model.coefficients(r_u, r_r)
+        fresh = R2RModel(params).coefficients(r_u, r_r)
+        assert got == fresh and (got.r_u, got.r_r) == (r_u, r_r)
+    assert model.coefficients(0.1, 0.05) is model.coefficients(0.1, 0.05)

@@ -18,7 +18,6 @@ import hashlib
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -35,66 +34,27 @@ if str(PKG) not in sys.path:
 
 from r2r_control.launcher import node_command  # noqa: E402
 
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+from domains import free_domain  # noqa: E402
+
 PAPER = [str(REPO / "config" / "paper_scenario.yaml")]
 HGDOB = PAPER + [str(REPO / "config" / "paper_hgdob.yaml")]
 FUZZY = PAPER + [str(REPO / "config" / "paper_fuzzy.yaml")]
 
 
 _DOMAIN: Optional[int] = None
-_RESERVATION = None     # the UDP socket that holds _DOMAIN (see fault_domain)
-
-
-def _udp_ports_in_use() -> set:
-    ports = set()
-    for table in ("/proc/net/udp", "/proc/net/udp6"):
-        try:
-            with open(table) as fh:
-                next(fh)
-                for line in fh:
-                    ports.add(int(line.split()[1].rsplit(":", 1)[1], 16))
-        except (OSError, ValueError, IndexError, StopIteration):
-            pass
-    return ports
 
 
 def fault_domain() -> int:
     """ROS_DOMAIN_ID of the fault tests' nodes and watchers.
 
-    conftest gives each pytest process ``1 + pid % 100``; with several developers' runs
-    (and their launchers) on one machine two of them can share a domain, and then one run's
-    plant feeds the other's controller.  The fault tests inject and count individual
-    messages, so they pick a domain in 101..232 (never used by conftest) whose DDS ports
-    (7400 + 250 d ... + 249) no process on this machine has bound, and hold it (port
-    7400 + 250 d + 249 bound for the life of the process).  Force one with
-    ``R2R_FAULTS_ROS_DOMAIN_ID``.
+    The fault tests inject and count individual messages, so they take a domain of their
+    own (:func:`domains.free_domain`); force one with ``R2R_FAULTS_ROS_DOMAIN_ID``.
     """
-    global _DOMAIN, _RESERVATION
+    global _DOMAIN
     if _DOMAIN is None:
-        forced = os.environ.get("R2R_FAULTS_ROS_DOMAIN_ID")
-        if forced:
-            _DOMAIN = int(forced)
-        else:
-            used = _udp_ports_in_use()
-            start = os.getpid() % 132
-            for i in range(132):
-                d = 101 + (start + i) % 132
-                base = 7400 + 250 * d
-                if any(base <= port < base + 250 for port in used):
-                    continue
-                # Hold the domain for the life of this process (between two tests no DDS
-                # participant of ours may be up, and another session scanning the same way
-                # would take it): bind the domain's last port, which only a 120th
-                # participant of the domain would use; the scan above counts it as in use.
-                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                try:
-                    sock.bind(("0.0.0.0", base + 249))
-                except OSError:
-                    sock.close()
-                    continue
-                _DOMAIN, _RESERVATION = d, sock
-                break
-            else:   # pragma: no cover - every domain busy
-                _DOMAIN = int(os.environ.get("ROS_DOMAIN_ID", "0"))
+        _DOMAIN = free_domain("R2R_FAULTS_ROS_DOMAIN_ID", os.getpid() % 132)
         print(f"[faults] ROS_DOMAIN_ID {_DOMAIN} for the fault-injection tests")
     return _DOMAIN
 

@@ -32,6 +32,10 @@ NODES = ("plant", "observer", "controller", "recorder")   # launcher.NODES
 
 from r2r_control import topics as _topics  # noqa: E402 (no rclpy import)
 
+if str(pathlib.Path(__file__).resolve().parent) not in sys.path:
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from domains import free_domain  # noqa: E402
+
 #: /r2r/measurement, /r2r/command, /r2r/disturbance_estimate, /r2r/controller/internals,
 #: /r2r/truth: one message per sample.
 SIGNAL_TOPICS = tuple(_topics.SIGNAL_TOPICS)
@@ -42,44 +46,18 @@ assert SIGNAL_TOPICS[:5] == ("/r2r/measurement", "/r2r/command", "/r2r/disturban
 _DOMAIN: Optional[int] = None
 
 
-def _udp_ports_in_use() -> set:
-    ports = set()
-    for table in ("/proc/net/udp", "/proc/net/udp6"):
-        try:
-            with open(table, encoding="ascii") as fh:
-                next(fh)
-                for line in fh:
-                    ports.add(int(line.split()[1].rsplit(":", 1)[1], 16))
-        except (OSError, ValueError, IndexError, StopIteration):
-            pass
-    return ports
-
-
 def stack_domain() -> int:
     """ROS_DOMAIN_ID of these tests' nodes and test-side rclpy contexts.
 
     conftest's ``1 + pid % 100`` is shared now and then by two pytest processes of
     different sessions on this machine (seen: a test_faults_messages injector's
     ``omega_u = 600 rad/s`` measurements and NaN commands reached this module's stack).
-    So, once per process, a domain in 101..232 (conftest never uses them) is taken whose
-    DDS ports (7400 + 250 d ...) nobody has bound; ``R2R_STACK_ROS_DOMAIN_ID`` forces one.
+    So, once per process, a domain of its own is taken (:func:`domains.free_domain`);
+    ``R2R_STACK_ROS_DOMAIN_ID`` forces one.
     """
     global _DOMAIN
     if _DOMAIN is None:
-        forced = os.environ.get("R2R_STACK_ROS_DOMAIN_ID")
-        if forced:
-            _DOMAIN = int(forced)
-        else:
-            used = _udp_ports_in_use()
-            start = (os.getpid() * 7) % 132
-            for i in range(132):
-                d = 101 + (start + i) % 132
-                base = 7400 + 250 * d
-                if not any(base <= port < base + 250 for port in used):
-                    _DOMAIN = d
-                    break
-            else:  # pragma: no cover - every domain busy
-                _DOMAIN = int(os.environ["ROS_DOMAIN_ID"])
+        _DOMAIN = free_domain("R2R_STACK_ROS_DOMAIN_ID", (os.getpid() * 7) % 132)
         print(f"[stack] ROS_DOMAIN_ID {_DOMAIN} for the stack tests")
     return _DOMAIN
 

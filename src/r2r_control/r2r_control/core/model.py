@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import Any, Mapping, NamedTuple, Tuple
+from typing import Any, Mapping, NamedTuple, Optional, Tuple
 
 TWO_PI = 2.0 * math.pi
 
@@ -171,6 +171,7 @@ class R2RModel:
 
     def __init__(self, params: R2RParameters):
         self.params = params
+        self._last_coefficients: Optional[Coefficients] = None
         web = params.web
         self._es = web.stiffness
         self._L = web.span_length
@@ -203,25 +204,33 @@ class R2RModel:
     def coefficients(self, r_u: float, r_r: float) -> Coefficients:
         """c1..c11 of eqs. 17-19 at radii ``r_u``, ``r_r`` (after eq. 19).
 
-        c1 uses the entry tension T_in where the paper writes T_d.
+        c1 uses the entry tension T_in where the paper writes T_d.  The last result is
+        kept: the observer, the controller and the plant's truth ask for the same radii
+        within one sample when they share this model (``simulate`` does so).
         """
+        last = self._last_coefficients
+        if last is not None and last.r_u == r_u and last.r_r == r_r:
+            return last
         J_u, J_r = self.inertias(r_u, r_r)
         es_over_L = self._es / self._L
         awr = self._a_w_rho
-        return Coefficients(
-            c1=r_u * self._T_in / self._L - es_over_L * r_u,
-            c2=-r_r / self._L,
-            c3=es_over_L * r_r,
-            c4=-1.0 / J_u,
-            c5=r_u / J_u,
-            c6=-self._bu / J_u,
-            c7=awr * r_u ** 3 / J_u,
-            c8=1.0 / J_r,
-            c9=-r_r / J_r,
-            c10=-self._br / J_r,
-            c11=-awr * r_r ** 3 / J_r,
-            r_u=r_u, r_r=r_r, J_u=J_u, J_r=J_r,
+        L = self._L
+        c = Coefficients(
+            r_u * self._T_in / L - es_over_L * r_u,     # c1
+            -r_r / L,                                     # c2
+            es_over_L * r_r,                              # c3
+            -1.0 / J_u,                                   # c4
+            r_u / J_u,                                    # c5
+            -self._bu / J_u,                              # c6
+            awr * r_u ** 3 / J_u,                         # c7
+            1.0 / J_r,                                    # c8
+            -r_r / J_r,                                   # c9
+            -self._br / J_r,                              # c10
+            -awr * r_r ** 3 / J_r,                        # c11
+            r_u, r_r, J_u, J_r,
         )
+        self._last_coefficients = c
+        return c
 
     @staticmethod
     def tension_terms(c: Coefficients, tension: float, omega_u: float,

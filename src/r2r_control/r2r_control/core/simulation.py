@@ -81,6 +81,31 @@ def run_label(params: Mapping[str, Any]) -> str:
     return f"{params['observer.type']}-{params['controller.switching']}"
 
 
+_CHUNK = 4096
+
+
+class _Rows:
+    """Rows of ``width`` floats: appended to a list, packed into arrays every _CHUNK."""
+
+    def __init__(self, width: int):
+        self.width = width
+        self.rows: list = []
+        self.chunks: list = []
+
+    def append(self, row) -> None:
+        rows = self.rows
+        rows.append(row)
+        if len(rows) >= _CHUNK:
+            self.chunks.append(np.array(rows, dtype=float))
+            self.rows = []
+
+    def array(self) -> np.ndarray:
+        parts = self.chunks + ([np.array(self.rows, dtype=float)] if self.rows else [])
+        if not parts:
+            return np.empty((0, self.width))
+        return np.concatenate(parts).reshape(-1, self.width)
+
+
 def simulate(params: Optional[Mapping[str, Any]] = None, **overrides: Any) -> SimulationResult:
     """Run one scenario in process and return its time series and metrics.
 
@@ -105,25 +130,32 @@ def simulate(params: Optional[Mapping[str, Any]] = None, **overrides: Any) -> Si
     controller = make_controller(flat)
     lim_u = controller._lim_u
     lim_r = controller._lim_r
+    # one nominal model for observer, controller and the plant's truth: they ask for the
+    # coefficients at the same radii within a sample, and the model keeps the last ones
+    shared = plant.nominal_model
+    for part in (observer, controller):
+        model = getattr(part, "model", None)
+        if model is not None and model.params == shared.params:
+            part.model = shared
 
     n_steps = int(round(flat["loop.duration"] * flat["loop.rate_hz"]))
-    n = n_steps + 1
-    meas = np.empty((n, len(MEASUREMENT_LABELS)))
-    truth = np.empty((n, len(TRUTH_LABELS)))
-    est = np.empty((n, 3))
-    ctrl = np.empty((n, len(ControlOutput._fields)))
 
     surfaces: Optional[Surfaces] = None
     end_reason = None
+    # rows go to lists (an append costs a fraction of a numpy row write), turned into
+    # arrays every _CHUNK rows so that a long run keeps numpy's memory footprint
+    meas_rows, truth_rows, est_rows, ctrl_rows = (_Rows(len(MEASUREMENT_LABELS)),
+                                                  _Rows(len(TRUTH_LABELS)), _Rows(3),
+                                                  _Rows(len(ControlOutput._fields)))
     k = 0
     m = plant.measure()
     while True:
         e = observer.update(m, surfaces)
         out = controller.compute(m, e)
-        meas[k] = m
-        truth[k] = plant.truth()
-        est[k] = e
-        ctrl[k] = out
+        meas_rows.append(m)
+        truth_rows.append(plant.truth())
+        est_rows.append(e)
+        ctrl_rows.append(out)
         if k == n_steps:
             break
         surfaces = Surfaces(out.S_T, out.S_u, out.S_r,
@@ -134,13 +166,14 @@ def simulate(params: Optional[Mapping[str, Any]] = None, **overrides: Any) -> Si
         if end_reason:
             # record the final state reached, then stop
             m = plant.measure()
-            meas[k] = m
-            truth[k] = plant.truth()
-            est[k] = e
-            ctrl[k] = out
+            meas_rows.append(m)
+            truth_rows.append(plant.truth())
+            est_rows.append(e)
+            ctrl_rows.append(out)
             break
         m = plant.measure()
 
+    meas, truth, est, ctrl = (r.array() for r in (meas_rows, truth_rows, est_rows, ctrl_rows))
     rows = k + 1
     result = SimulationResult(
         params=dict(flat),
