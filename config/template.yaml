@@ -49,7 +49,7 @@
     loop.mode: "lockstep"
     # At the end of a run, the plant, observer and controller exit once every reader (the recorder) has acknowledged every message they published, but at most this long after the end (a stopped or dead reader). [s] Allowed: [0, 3600] s. Fixed for a run.
     loop.linger_timeout: 5.0
-    # 0: normal scheduling. 1-98: the plant, observer and controller processes run every thread under SCHED_FIFO at this priority (what a real drive does; needs root, CAP_SYS_NICE or an rtprio limit, otherwise a warning and normal scheduling). The recorder runs one priority lower: whenever the loop waits, before any normal process. Measured: late commands at 1 kHz 6.7 % -> 0.5 %. Allowed: [0, 98]. Fixed for a run.
+    # 0: normal scheduling. 1-98: the plant, observer and controller processes run every thread under SCHED_FIFO at this priority (what a real drive does; needs root, CAP_SYS_NICE or an rtprio limit, otherwise a warning and normal scheduling). The recorder runs one priority lower: whenever the loop waits, before any normal process. Measured: late commands at 1 kHz 2-17 % -> 0.4-0.85 %. Allowed: [0, 98]. Fixed for a run.
     loop.realtime_priority: 0
     # ---- plant -----------------------------------------------------------------
     # RK4 integration substeps per control period (torques held over the period). Allowed: [1, 10000]. Fixed for a run.

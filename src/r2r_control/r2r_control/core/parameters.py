@@ -226,7 +226,7 @@ LOOP_PARAMS: Tuple[ParamSpec, ...] = (
               "every thread under SCHED_FIFO at this priority (what a real drive does; needs "
               "root, CAP_SYS_NICE or an rtprio limit, otherwise a warning and normal "
               "scheduling). The recorder runs one priority lower: whenever the loop waits, "
-              "before any normal process. Measured: late commands at 1 kHz 6.7 % -> 0.5 %.",
+              "before any normal process. Measured: late commands at 1 kHz 2-17 % -> 0.4-0.85 %.",
               0, 98),
 )
 
