@@ -27,6 +27,7 @@ from r2r_control import topics  # noqa: E402
 from r2r_control.analysis import load_run  # noqa: E402
 from r2r_control.bagio import read_bag, read_strings  # noqa: E402
 
+from domains import free_domain  # noqa: E402
 from faults_stack import (HGDOB, RECORDER_LOSS, NodeProcess, Watcher, node_env,  # noqa: E402
                           recorder_loss, start_stack)
 
@@ -71,9 +72,14 @@ N_OBS = int(DURATION * 1000) + 1
 @pytest.fixture(scope="module")
 def observer_killed(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("obs_kill")
-    env = node_env()
+    # A domain of its own: in a full run the fault domain has seen many participants
+    # (some SIGKILLed, still in the graph for their 20 s lease), and then the restarted
+    # observer was once not discovered at all within the run.
+    domain = free_domain("R2R_FAULTS_OBS_ROS_DOMAIN_ID", (os.getpid() * 13 + 5) % 132)
+    print(f"[faults] ROS_DOMAIN_ID {domain} for the observer kill/restart run")
+    env = node_env(domain)
     bag = tmp / "bag"
-    w = Watcher()
+    w = Watcher(domain=domain)
     # the plant waits for this subscription too: the test sees the run from sample 0 on
     w.subscribe(topics.MEASUREMENT, latest_only=True)
     stack = start_stack(env, tmp / "logs", param_files=HGDOB,
@@ -96,7 +102,13 @@ def observer_killed(tmp_path_factory):
         stack.procs["observer2"] = NodeProcess("observer", env, tmp / "logs", name="observer",
                                                param_files=HGDOB, overrides=o,
                                                log_name="observer2")
-        codes = _wait_done(stack, ["plant", "controller", "observer2"], 240.0)
+        codes = _wait_done(stack, ["plant", "controller"], 240.0)
+        # the restarted observer ends with the run (it lingers for its readers' acks);
+        # one that was never discovered never hears the end: stop it, the tests say so
+        codes["observer2"] = stack["observer2"].wait(15.0)
+        if codes["observer2"] is None:
+            stack["observer2"].signal(2)
+            stack["observer2"].wait(10.0)
         # The recorder is not under test here.  Under heavy CPU load it can miss the
         # plant's final status and then waits for it forever (see the report of
         # test_faults_bags.py): give it its finish timeout, then close the bag by SIGINT.

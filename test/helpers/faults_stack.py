@@ -59,12 +59,12 @@ def fault_domain() -> int:
     return _DOMAIN
 
 
-def node_env() -> Dict[str, str]:
-    """Environment of node subprocesses (like conftest's ``ros_env``, but in
-    :func:`fault_domain` and usable from module fixtures): src/r2r_control first on
-    PYTHONPATH, unbuffered output."""
+def node_env(domain: Optional[int] = None) -> Dict[str, str]:
+    """Environment of node subprocesses (like conftest's ``ros_env``, but in ``domain``,
+    default :func:`fault_domain`, and usable from module fixtures): src/r2r_control first
+    on PYTHONPATH, unbuffered output."""
     env = dict(os.environ)
-    env["ROS_DOMAIN_ID"] = str(fault_domain())
+    env["ROS_DOMAIN_ID"] = str(fault_domain() if domain is None else domain)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env["PYTHONUNBUFFERED"] = "1"
     parts = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p and p != str(PKG)]
@@ -248,7 +248,7 @@ class Watcher:
 
     _count = 0
 
-    def __init__(self, name: str = ""):
+    def __init__(self, name: str = "", domain: Optional[int] = None):
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
@@ -257,7 +257,8 @@ class Watcher:
         Watcher._count += 1
         name = name or f"fault_watcher_{os.getpid()}_{Watcher._count}"
         self.context = rclpy.Context()
-        rclpy.init(args=[], context=self.context, domain_id=fault_domain())
+        rclpy.init(args=[], context=self.context,
+                   domain_id=fault_domain() if domain is None else domain)
         self.node = Node(name, context=self.context, start_parameter_services=False)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
