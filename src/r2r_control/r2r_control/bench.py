@@ -27,7 +27,6 @@ Sections (``--sections``, default all):
     each process, with the EventsExecutor (the stack's), the SingleThreadedExecutor
     (known slow reference) and the EventsExecutor with ``/clock`` every 10 cycles and
     sim time in B and C (what the lockstep stack does with ``plant.clock_divider`` 10).
-    Adapted from ``test/bench_ring.py``.
 ``lockstep``
     The full node stack (plant, observer, controller, recorder; the paper scenario with
     the HGDOB) in lockstep.  The nodes are started here with ``launcher.node_command``
@@ -441,7 +440,7 @@ def bench_core(cfg: Dict[str, Any]) -> Dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------------------
-# Section 2: transport ring (adapted from test/bench_ring.py)
+# Section 2: transport ring
 # ----------------------------------------------------------------------------------------
 
 def ring_role_main(role: str, executor: str, seconds: float, clock_divider: int,
