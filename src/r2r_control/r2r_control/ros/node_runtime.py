@@ -143,11 +143,10 @@ def set_realtime_priority(priority: int) -> str:
     root, CAP_SYS_NICE or ``ulimit -r``); nothing is raised, the run goes on."""
     import os
 
-    applied, refused = 0, ""
+    refused = ""
     for tid in sorted(int(t) for t in os.listdir("/proc/self/task")):
         try:
             os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(int(priority)))
-            applied += 1
         except ProcessLookupError:  # the thread ended meanwhile
             continue
         except OSError as exc:
