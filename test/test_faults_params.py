@@ -148,13 +148,18 @@ def test_every_group_is_covered():
 # At start, in process
 # ---------------------------------------------------------------------------------------
 
+def _refusal(node, node_name) -> ParameterError:
+    """The ParameterError that declaring ``node_name``'s table on ``node`` must raise."""
+    with pytest.raises(ParameterError) as err:
+        declare_table(node, node_table(node_name))
+    return err.value
+
+
 @pytest.mark.parametrize("node_name, name, value", _cases(BAD_VALUES))
 def test_bad_value_refused_at_start(context, node_name, name, value):
     node = _node(context, node_name, {name: value})
     try:
-        with pytest.raises(ParameterError) as err:
-            declare_table(node, node_table(node_name))
-        text = str(err.value)
+        text = str(_refusal(node, node_name))
         spec = SPECS[name]
         assert f"node /{node_name}" in text        # where
         if spec.type == DOUBLE_ARRAY:
@@ -173,10 +178,9 @@ def test_bad_value_refused_at_start(context, node_name, name, value):
 def test_inconsistent_values_refused_at_start(context, node_name, overrides, needles):
     node = _node(context, node_name, overrides)
     try:
-        with pytest.raises(ParameterError) as err:
-            declare_table(node, node_table(node_name))
+        text = str(_refusal(node, node_name))
         for needle in needles:
-            assert needle in str(err.value), str(err.value)
+            assert needle in text, text
     finally:
         node.destroy_node()
 
@@ -187,9 +191,8 @@ def test_several_bad_values_all_reported(context, node_name):
     node = _node(context, node_name, {"web.thickness": -1.0, "loop.rate_hz": NAN,
                                       "unwinder.core_inertia": 0.0})
     try:
-        with pytest.raises(ParameterError) as err:
-            declare_table(node, node_table(node_name))
-        assert len(err.value.errors) == 3, err.value.errors
+        errors = _refusal(node, node_name).errors
+        assert len(errors) == 3, errors
     finally:
         node.destroy_node()
 
@@ -208,10 +211,9 @@ def test_bad_command_line_value_refused(node_name, arg, needles):
     rclpy.init(args=["--ros-args", "-p", arg], context=ctx)
     node = Node(node_name, context=ctx, enable_rosout=False, start_parameter_services=False)
     try:
-        with pytest.raises(ParameterError) as err:
-            declare_table(node, node_table(node_name))
+        text = str(_refusal(node, node_name))
         for needle in needles:
-            assert needle in str(err.value), str(err.value)
+            assert needle in text, text
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
