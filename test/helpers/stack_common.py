@@ -31,6 +31,7 @@ CASES = ("smc_sat", "hgdob", "fuzzy")
 NODES = ("plant", "observer", "controller", "recorder")   # launcher.NODES
 
 from r2r_control import topics as _topics  # noqa: E402 (no rclpy import)
+from r2r_control.launcher import node_overrides  # noqa: E402,F401 (also S.node_overrides)
 
 if str(pathlib.Path(__file__).resolve().parent) not in sys.path:
     sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
@@ -125,19 +126,6 @@ def popen(cmd: Sequence[str], env: Mapping[str, str], out_path, *, sigint: str =
             err.close()
 
 
-def node_overrides(node: str, bag_path: Optional[str], common: Mapping[str, str],
-                   mode: str = "lockstep", record: bool = True) -> Dict[str, str]:
-    """The ``-p`` overrides ``launcher.run_stack`` gives ``node`` (kept in step with it)."""
-    out = dict(common)
-    if mode == "lockstep" and node != "plant":
-        out["use_sim_time"] = "true"
-    if node == "plant":
-        out["plant.wait_for_subscribers"] = str(3 if record else 2)
-    if node == "recorder":
-        out["recorder.bag_path"] = os.path.abspath(bag_path)
-    return out
-
-
 def start_nodes(files: Sequence[str], bag_path: str, common: Mapping[str, str], env,
                 log_dir, order: Iterable[str] = NODES, delays: Optional[Sequence[float]] = None,
                 sigint: str = "default") -> Dict[str, subprocess.Popen]:
@@ -173,19 +161,11 @@ def wait_all(procs: Mapping[str, subprocess.Popen], timeout: float) -> Dict[str,
 
 def kill_all(procs: Mapping[str, subprocess.Popen], grace: float = 5.0) -> None:
     """Clean-up: SIGINT, then SIGKILL, each process still running (by its pid)."""
-    alive = [p for p in procs.values() if p.poll() is None]
-    for p in alive:
-        try:
-            p.send_signal(signal.SIGINT)
-        except ProcessLookupError:
-            pass
-    deadline = time.monotonic() + grace
-    for p in alive:
-        try:
-            p.wait(max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(5)
+    from r2r_control.launcher import signal_and_wait
+
+    for p in signal_and_wait(procs.values(), signal.SIGINT, grace):
+        p.kill()
+        p.wait(5)
 
 
 def log_tail(path, n: int = 3000) -> str:

@@ -519,19 +519,11 @@ def ring_role_main(role: str, executor: str, seconds: float, clock_divider: int,
 
 def _stop_procs(procs: Sequence[subprocess.Popen], sig: int = signal.SIGINT,
                 wait: float = 10.0) -> None:
-    for p in procs:
-        if p.poll() is None:
-            try:
-                p.send_signal(sig)
-            except ProcessLookupError:
-                pass
-    deadline = time.monotonic() + wait
-    for p in procs:
-        try:
-            p.wait(max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
+    from .launcher import signal_and_wait
+
+    for p in signal_and_wait(procs, sig, wait):
+        p.kill()
+        p.wait()
 
 
 def run_ring(executor: str, clock_divider: int, seconds: float, env: Dict[str, str],
@@ -1243,16 +1235,6 @@ def bench_sweep(cfg: Dict[str, Any], workers: Sequence[int]) -> Dict[str, Any]:
 # Output
 # ----------------------------------------------------------------------------------------
 
-def _json_safe(v: Any) -> Any:
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {str(k): _json_safe(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_json_safe(x) for x in v]
-    return v
-
-
 def _g(x: Any, fmt: str = ".3g") -> str:
     if isinstance(x, bool) or x is None:
         return str(x)
@@ -1496,7 +1478,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if not args.workdir:
             shutil.rmtree(workdir, ignore_errors=True)
     doc["meta"]["total_s"] = time.monotonic() - t_start
-    text = json.dumps(_json_safe(doc), indent=1)
+    from .core.metrics import json_safe
+
+    text = json.dumps(json_safe(doc), indent=1)
     print(table(doc))
     print()
     print(text)

@@ -20,7 +20,7 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, Iterable, List, Mapping, Optional, Sequence
 
 from .core import parameters as P
 
@@ -54,21 +54,40 @@ def node_command(node: str, param_files: Sequence[str], overrides: Dict[str, str
     return cmd
 
 
-def _stop(procs: Dict[str, subprocess.Popen], sig: int, wait: float) -> None:
-    for proc in procs.values():
+def node_overrides(node: str, bag_path: Optional[str], common: Mapping[str, str],
+                   mode: str = "lockstep", record: bool = True) -> Dict[str, str]:
+    """The ``-p`` overrides :func:`run_stack` gives ``node``: ``common`` plus sim time
+    (lockstep, all but the plant), the plant's subscriber count and the bag path."""
+    out = dict(common)
+    if mode == "lockstep" and node != "plant":
+        out["use_sim_time"] = "true"
+    if node == "plant":
+        out["plant.wait_for_subscribers"] = str(3 if record else 2)
+    if node == "recorder":
+        out["recorder.bag_path"] = os.path.abspath(bag_path)
+    return out
+
+
+def signal_and_wait(procs: Iterable[subprocess.Popen], sig: int,
+                    wait: float) -> List[subprocess.Popen]:
+    """Send ``sig`` to every process still running, wait up to ``wait`` s in total for
+    them to exit, and return those still running."""
+    procs = list(procs)
+    for proc in procs:
         if proc.poll() is None:
             try:
                 proc.send_signal(sig)
             except ProcessLookupError:
                 pass
     deadline = time.monotonic() + wait
-    for proc in procs.values():
+    for proc in procs:
         remaining = deadline - time.monotonic()
         if proc.poll() is None and remaining > 0:
             try:
                 proc.wait(remaining)
             except subprocess.TimeoutExpired:
                 pass
+    return [proc for proc in procs if proc.poll() is None]
 
 
 def run_stack(param_files: Sequence[str], bag_path: Optional[str] = None, *,
@@ -123,19 +142,13 @@ def run_stack(param_files: Sequence[str], bag_path: Optional[str] = None, *,
     old_handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         for node in nodes:
-            node_overrides = dict(common)
-            if mode == "lockstep" and node != "plant":
-                node_overrides["use_sim_time"] = "true"
-            if node == "plant":
-                node_overrides["plant.wait_for_subscribers"] = str(3 if record else 2)
-            if node == "recorder":
-                node_overrides["recorder.bag_path"] = os.path.abspath(bag_path)
             out = open(os.path.join(log_dir, f"{node}.log"), "wb")
             files.append(out)
             # own process group: a Ctrl-C in the terminal reaches only the launcher, which
             # passes exactly one SIGINT on to each node
-            procs[node] = subprocess.Popen(node_command(node, param_files, node_overrides),
-                                           stdout=out, stderr=subprocess.STDOUT,
+            cmd = node_command(node, param_files,
+                               node_overrides(node, bag_path, common, mode, record))
+            procs[node] = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT,
                                            env=env if env is not None else os.environ.copy(),
                                            process_group=0)
         log(f"started {', '.join(f'{n} (pid {p.pid})' for n, p in procs.items())}; "
@@ -143,21 +156,21 @@ def run_stack(param_files: Sequence[str], bag_path: Optional[str] = None, *,
         while any(p.poll() is None for p in procs.values()):
             if interrupted:
                 log("interrupted: stopping the nodes (SIGINT)")
-                _stop(procs, signal.SIGINT, 10.0)
+                signal_and_wait(procs.values(), signal.SIGINT, 10.0)
                 break
             if time.monotonic() - t0 > timeout:
                 timed_out = True
                 log(f"timeout after {timeout:g} s: stopping the nodes")
-                _stop(procs, signal.SIGINT, 10.0)
+                signal_and_wait(procs.values(), signal.SIGINT, 10.0)
                 break
             failed_early = [n for n, p in procs.items() if p.poll() not in (None, 0)]
             if failed_early:
                 log(f"node(s) failed: {', '.join(failed_early)}; stopping the others")
-                _stop(procs, signal.SIGINT, 10.0)
+                signal_and_wait(procs.values(), signal.SIGINT, 10.0)
                 break
             time.sleep(0.05)
-        _stop(procs, signal.SIGTERM, 5.0)
-        _stop(procs, signal.SIGKILL, 5.0)
+        signal_and_wait(procs.values(), signal.SIGTERM, 5.0)
+        signal_and_wait(procs.values(), signal.SIGKILL, 5.0)
     finally:
         for s, h in old_handlers.items():
             signal.signal(s, h)

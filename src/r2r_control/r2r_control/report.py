@@ -51,7 +51,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from . import bagio
-from .core.metrics import summarize, total_variation
+from .core.metrics import json_safe, summarize, total_variation
 
 #: Settling band: ``max(SETTLING_FRACTION * |tension step|, SETTLING_MIN)`` (N).
 SETTLING_FRACTION = 0.02
@@ -590,19 +590,6 @@ def metrics_markdown(rows: Dict[str, Dict[str, Any]], transient: float) -> str:
     return "\n".join(lines)
 
 
-def _json_safe(value: Any) -> Any:
-    """NaN/inf -> None (strict JSON), numpy scalars -> Python."""
-    if isinstance(value, dict):
-        return {str(k): _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 # ------------------------------------------------------------------------------------
 # Driver
 # ------------------------------------------------------------------------------------
@@ -733,7 +720,7 @@ def report(bags: Sequence[str], output: str, labels: Optional[Sequence[str]] = N
     with open(os.path.join(output, "metrics.md"), "w", encoding="utf-8") as fh:
         fh.write(metrics_markdown(rows, transient))
     with open(os.path.join(output, "metrics.json"), "w", encoding="utf-8") as fh:
-        json.dump(_json_safe({
+        json.dump(json_safe({
             "transient": transient,
             "settling_band": {"fraction": SETTLING_FRACTION, "minimum": SETTLING_MIN},
             "same_across_runs": same,

@@ -75,6 +75,7 @@ from dataclasses import dataclass, field
 from typing import Any, Dict, Iterator, List, Mapping, Optional, Sequence, Tuple
 
 from .core import parameters as P
+from .core.metrics import json_safe
 
 #: Metrics of ``core.metrics.summarize`` (numbers), in table order.
 METRICS: Tuple[str, ...] = (
@@ -113,6 +114,20 @@ def _split_assignment(item: str, option: str, form: str) -> Tuple[str, str]:
     if not name or not text:
         raise SweepError(f"{option} {item!r}: expected {form}")
     return name, text
+
+
+def _unique_assignments(items: Sequence[str], option: str, form: str
+                        ) -> Iterator[Tuple[str, str, str, "P.ParamSpec"]]:
+    """``(item, name, text, spec)`` of each ``NAME=...`` item; a name given twice is
+    refused."""
+    seen = set()
+    for item in items:
+        name, text = _split_assignment(item, option, form)
+        spec = _spec(name)
+        if name in seen:
+            raise SweepError(f"{option} {name} given twice")
+        seen.add(name)
+        yield item, name, text, spec
 
 
 def parse_value(name: str, text: str, option: str = "--set") -> Any:
@@ -159,14 +174,8 @@ def _linspace(start: float, stop: float, count: int) -> List[float]:
 def parse_grid(items: Sequence[str]) -> List[Tuple[str, List[Any]]]:
     """``--grid NAME=v1,v2,...`` or ``NAME=start:stop:count`` items -> ``[(name, values)]``."""
     out: List[Tuple[str, List[Any]]] = []
-    seen = set()
-    for item in items:
-        form = "NAME=v1,v2,... or NAME=start:stop:count"
-        name, text = _split_assignment(item, "--grid", form)
-        spec = _spec(name)
-        if name in seen:
-            raise SweepError(f"--grid {name} given twice")
-        seen.add(name)
+    form = "NAME=v1,v2,... or NAME=start:stop:count"
+    for item, name, text, spec in _unique_assignments(items, "--grid", form):
         if spec.type == P.DOUBLE_ARRAY:
             raise SweepError(f"--grid {name}: array parameters cannot be swept with --grid "
                              "(give one array with --set NAME=[a,b])")
@@ -216,14 +225,8 @@ class Vary:
 def parse_vary(items: Sequence[str]) -> List[Vary]:
     """``--vary NAME=lo:hi[:log]`` items -> ``[Vary]``."""
     out: List[Vary] = []
-    seen = set()
-    for item in items:
-        form = "NAME=lo:hi or NAME=lo:hi:log"
-        name, text = _split_assignment(item, "--vary", form)
-        spec = _spec(name)
-        if name in seen:
-            raise SweepError(f"--vary {name} given twice")
-        seen.add(name)
+    form = "NAME=lo:hi or NAME=lo:hi:log"
+    for item, name, text, spec in _unique_assignments(items, "--vary", form):
         if spec.type not in (P.DOUBLE, P.INTEGER):
             raise SweepError(f"--vary {name}: only numeric parameters can be drawn "
                              f"(it is {spec.type})")
@@ -677,16 +680,6 @@ def write_plot(path: str, plan: SweepPlan, rows: Sequence[Mapping[str, Any]], ob
     return path
 
 
-def _json_safe(v: Any) -> Any:
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {str(k): _json_safe(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_json_safe(x) for x in v]
-    return v
-
-
 @dataclass
 class SweepOutcome:
     plan: SweepPlan
@@ -755,7 +748,7 @@ def run_sweep(plan: SweepPlan, output: Optional[str], *, objective: str = DEFAUL
                "runs": [{"run": i, "params": run, **row}
                         for i, (run, row) in enumerate(zip(plan.runs, rows))]}
         with open(files["json"], "w", encoding="utf-8") as fh:
-            json.dump(_json_safe(doc), fh, indent=1, sort_keys=False)
+            json.dump(json_safe(doc), fh, indent=1, sort_keys=False)
     return SweepOutcome(plan, rows, objective, best, groups, files, wall, n,
                         scheduler or "local-processes")
 

@@ -2,12 +2,27 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any, Dict
 
 import numpy as np
 
 #: Metrics ignore the first half second (the initial transient), as the issue asks.
 TRANSIENT = 0.5
+
+
+def json_safe(value: Any) -> Any:
+    """A metrics (or benchmark) document in strict-JSON form: NaN/inf -> None, numpy
+    scalars -> Python, tuples -> lists, keys -> str."""
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
 
 
 def rms(x: np.ndarray) -> float:
