@@ -581,13 +581,17 @@ def run_ring(executor: str, clock_divider: int, seconds: float, env: Dict[str, s
 
 def _message_costs() -> Dict[str, float]:
     """Microseconds of the Python-side message work of one node (no transport): build,
-    serialize and deserialize the stack's messages (rclpy.serialization, no rclpy.init)."""
+    serialize and deserialize the stack's messages (rclpy.serialization, no rclpy.init),
+    against the stack's own codec of the serialized bytes (``ros.messages``: encode
+    from a Measurement, decode with the layout and finiteness checks)."""
     import timeit
 
     from rclpy.serialization import deserialize_message, serialize_message
     from sensor_msgs.msg import JointState
 
     from .core.controller import INTERNAL_LABELS
+    from .core.plant import Measurement
+    from .ros import messages
     from .ros.node_runtime import labeled_vector, make_joint_state, read_labeled
 
     names, vals = ["unwinder", "rewinder", "web"], [50.1, 10.2, 20.3]
@@ -595,6 +599,7 @@ def _message_costs() -> Dict[str, float]:
     msg = make_joint_state(1, names, vals, vals, vals)
     lab = labeled_vector(1, INTERNAL_LABELS, internals)
     raw, raw_lab = serialize_message(msg), serialize_message(lab)
+    m = Measurement(1e-9, *(vals * 3))
     cases = {
         "make_joint_state_3x3": lambda: make_joint_state(1, names, vals, vals, vals),
         f"labeled_vector_{len(INTERNAL_LABELS)}": lambda: labeled_vector(1, INTERNAL_LABELS,
@@ -605,6 +610,8 @@ def _message_costs() -> Dict[str, float]:
         "deserialize_3x3": lambda: deserialize_message(raw, JointState),
         f"deserialize_labeled_{len(INTERNAL_LABELS)}": lambda: deserialize_message(raw_lab,
                                                                                  JointState),
+        "codec_encode_3x3": lambda: messages.measurement_bytes(m, 1),
+        "codec_decode_3x3": lambda: messages.measurement_from_msg(raw),
     }
     out = {}
     for name, fn in cases.items():
@@ -1287,7 +1294,14 @@ def table(doc: Dict[str, Any]) -> str:
                      "deserialize_3x3": "deserialize"}
             add("transport", "JointState 3x3 Python work, us/call",
                 ", ".join(f"{short[k]} {v:.1f}" for k, v in mc.items() if k in short),
-                "(in process)")
+                "(in process, rclpy)")
+            if "codec_encode_3x3" in mc:
+                rclpy_cost = mc["make_joint_state_3x3"] + mc["serialize_3x3"]
+                add("transport", "same with the stack's codec (nodes), us/call",
+                    f"encode {mc['codec_encode_3x3']:.1f}, decode {mc['codec_decode_3x3']:.1f}",
+                    "(in process)",
+                    f"{_g(rclpy_cost / mc['codec_encode_3x3'], '.0f')} x / "
+                    f"{_g(mc['deserialize_3x3'] / mc['codec_decode_3x3'], '.0f')} x faster")
     lk = doc.get("lockstep")
     if lk and "error" not in lk:
         add("lockstep", f"node stack (4 nodes, {lk['cycles']} steps), cycles/s",

@@ -32,8 +32,9 @@ from r2r_control.core.observers import ZERO_ESTIMATE
 from r2r_control.core.parameters import node_table
 from r2r_control.core.signals import PiecewiseLinear
 from r2r_control.core.safety import SafetyLimits, check_measurement
-from r2r_control.ros.messages import (BadMessage, Diagnostics, command_msg, estimate_from_msg,
-                                      internals_msg, measurement_from_msg, stamp_of)
+from r2r_control.ros.messages import (BadMessage, Diagnostics, command_bytes,
+                                      estimate_from_msg, internals_bytes, measurement_from_msg,
+                                      stamp_of)
 from r2r_control.ros.node_runtime import QOS_CONTROL, QOS_PUBLISH, StackNode, run_node
 from r2r_control.ros.param_table import ParameterGuard, declare_table
 from r2r_control.ros.status import StatusFollower
@@ -55,14 +56,14 @@ class ControllerNode(StackNode):
         self.pub_cmd = self.create_publisher(JointState, topics.COMMAND, QOS_PUBLISH)
         self.pub_int = self.create_publisher(JointState, topics.INTERNALS, QOS_PUBLISH)
         sub_est = self.create_subscription(JointState, topics.ESTIMATE, self._on_estimate,
-                                           QOS_CONTROL)
+                                           QOS_CONTROL, raw=True)
         self.status = StatusFollower(
             self, before_end=lambda: self.diag.publish_if_changed(force=True),
             linger=self.params["loop.linger_timeout"])
         # lockstep with an observer: hear the observer before the plant can start
         needed = [sub_est] if (self.lockstep and self.params["controller.use_observer"]) else []
         self.when_matched(needed, lambda: self.create_subscription(
-            JointState, topics.MEASUREMENT, self._on_measurement, QOS_CONTROL))
+            JointState, topics.MEASUREMENT, self._on_measurement, QOS_CONTROL, raw=True))
 
         self.limits = SafetyLimits.from_flat(self.params)
         self.diag = Diagnostics(self, "controller")
@@ -74,7 +75,7 @@ class ControllerNode(StackNode):
         self._estimates: Dict[int, Any] = {}
         self._latest_estimate = None        # (stamp, estimate)
         self._last_stamp: Optional[int] = None
-        self._last_out = None               # cached (command msg, internals msg)
+        self._last_out = None               # cached (command, internals) bytes
         self._timer = self.create_timer(0.01, self._check_timeout,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
         if not self.lockstep:
@@ -123,10 +124,10 @@ class ControllerNode(StackNode):
         if stamp is None or (self._last_stamp is not None and stamp <= self._last_stamp):
             return
         m_u, m_r = self.smc._last_torques
-        self.pub_cmd.publish(command_msg(stamp, m_u, m_r))
+        self.pub_cmd.publish(command_bytes(stamp, m_u, m_r))
 
     # -- inputs ---------------------------------------------------------------------------
-    def _on_measurement(self, msg: JointState) -> None:
+    def _on_measurement(self, msg: bytes) -> None:
         try:
             stamp, m = measurement_from_msg(msg)
             reason = check_measurement(m, self.limits)
@@ -143,15 +144,16 @@ class ControllerNode(StackNode):
                 self.smc.safety.leave()
             self.get_logger().info("measurements are back: control resumed")
         if stamp == self._last_stamp and self._last_out is not None:
-            for out in self._last_out:       # a re-sent sample: same answer
-                (self.pub_cmd if out.name[0] == "unwinder" else self.pub_int).publish(out)
+            cmd, internals = self._last_out   # a re-sent sample: same answer
+            self.pub_cmd.publish(cmd)
+            self.pub_int.publish(internals)
             return
         if self._last_stamp is not None and stamp < self._last_stamp:
             return
         self._pending = (stamp, m, time.perf_counter())
         self._try_compute()
 
-    def _on_estimate(self, msg: JointState) -> None:
+    def _on_estimate(self, msg: bytes) -> None:
         try:
             stamp, est = estimate_from_msg(msg)
         except BadMessage as exc:
@@ -206,8 +208,8 @@ class ControllerNode(StackNode):
             self.get_logger().error(f"safe action: {self.smc.safety.reason}; torques ramped "
                                     f"to zero at {self.limits.torque_ramp:g} N m/s")
         self.diag.set("safe_mode", out.safe_mode)
-        cmd = command_msg(stamp, out.torque_u, out.torque_r)
-        internals = internals_msg(stamp, out)
+        cmd = command_bytes(stamp, out.torque_u, out.torque_r)
+        internals = internals_bytes(stamp, out)
         self.pub_cmd.publish(cmd)
         self.pub_int.publish(internals)
         self._last_stamp, self._last_out = stamp, (cmd, internals)
@@ -238,7 +240,7 @@ class ControllerNode(StackNode):
             m_u, m_r = self.smc.safety.ramp(self.smc._last_torques, dt)
             self.smc._last_torques = (m_u, m_r)
             stamp = self._last_stamp or 0
-            self.pub_cmd.publish(command_msg(stamp, m_u, m_r))
+            self.pub_cmd.publish(command_bytes(stamp, m_u, m_r))
         self.diag.set("safe_mode", 1.0)
         self.diag.publish_if_changed()
 

@@ -4,16 +4,28 @@ Layouts are documented in :mod:`r2r_control.topics`.  Every ``*_from_msg`` funct
 checks the layout and that every value is finite, and raises :class:`BadMessage`
 with the reason otherwise, so a node can keep its last good state and count the event
 instead of propagating a NaN.
+
+The nodes move serialized bytes (``raw=True`` subscriptions, ``publish(bytes)``): each
+topic's layout is fixed, so :class:`TopicCodec` packs and unpacks the stamp and the
+values with one ``struct`` call (:mod:`r2r_control.cdr`), a few microseconds where
+rclpy's conversion between CDR and Python message objects costs tens of microseconds
+per message (``python -m r2r_control.bench --sections transport`` prints both).  A
+buffer that does not have the expected layout, or holds a non-finite value, goes the
+slow way -- ``rclpy.serialization.deserialize_message`` and the ``*_from_msg`` checks --
+so it is refused with the same reason as before.
 """
 
 from __future__ import annotations
 
 import math
+import struct
 from typing import Optional, Sequence, Tuple
 
+from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 
 from r2r_control import topics
+from r2r_control.cdr import JointStateCodec, joint_state_layout
 from r2r_control.core.controller import INTERNAL_LABELS, ControlOutput
 from r2r_control.core.observers import ESTIMATE_LABELS, DisturbanceEstimate, Surfaces
 from r2r_control.core.plant import Measurement, Truth, stamp_seconds
@@ -36,21 +48,89 @@ def _names(msg: JointState, expected: Sequence[str], what: str) -> None:
 
 
 def stamp_of(msg) -> Optional[int]:
-    """The stamp of a JointState in ns, or None if it has none usable."""
+    """The stamp of a JointState (message or serialized bytes) in ns, or None if it has
+    none usable."""
     try:
+        if isinstance(msg, bytes):
+            if len(msg) < 12 or msg[0:2] != b"\x00\x01":
+                msg = deserialize_message(msg, JointState)
+            else:
+                sec, nsec = _STAMP.unpack_from(msg, 4)
+                return sec * 1_000_000_000 + nsec
         return stamp_to_ns(msg)
-    except Exception:  # pragma: no cover - malformed header
+    except Exception:  # malformed header or buffer
         return None
 
 
+# -- serialized bytes ---------------------------------------------------------------------
+_STAMP = struct.Struct("<iI")
+
+
+class TopicCodec:
+    """Serialized ``JointState`` of one fixed layout: ``names`` and the sizes of
+    position, velocity and effort.
+
+    The template is rclpy's own serialization of a message of this layout, so
+    :meth:`encode` gives the bytes rclpy would send for the same message.
+    """
+
+    def __init__(self, names: Sequence[str], sizes: Tuple[int, int, int]):
+        self.names = tuple(names)
+        self.sizes = sizes
+        template = serialize_message(make_joint_state(
+            0, names, *([0.0] * n for n in sizes)))
+        codec = JointStateCodec(template, joint_state_layout(template))
+        self._encode, self._unpack, self._matches = codec.encode, codec.unpack, codec.matches
+
+    def encode(self, stamp_ns: int, position: Sequence[float] = (),
+               velocity: Sequence[float] = (), effort: Sequence[float] = ()) -> bytes:
+        """Bytes of the message stamped ``stamp_ns`` (floats of this layout's sizes)."""
+        sec, nsec = divmod(stamp_ns, 1_000_000_000)
+        return self._encode(sec, nsec, position, velocity, effort)
+
+    def decode(self, raw: bytes) -> Optional[Tuple[int, Tuple[float, ...]]]:
+        """(stamp_ns, values) of a buffer of this layout whose values are all finite;
+        None for anything else (the caller then takes the slow, checking path)."""
+        if not self._matches(raw):
+            return None
+        v = self._unpack(raw)
+        values = v[2:]
+        if not math.isfinite(sum(values)):
+            return None
+        return v[0] * 1_000_000_000 + v[1], values
+
+
+def _from_bytes(raw: bytes) -> JointState:
+    """rclpy's deserialization of a buffer the fast path did not take."""
+    if isinstance(raw, JointState):
+        return raw
+    try:
+        return deserialize_message(raw, JointState)
+    except Exception as exc:
+        raise BadMessage(f"does not deserialize as {topics.JOINT_STATE}: {exc}") from None
+
+
+MEASUREMENT_CODEC = TopicCodec(topics.MEASUREMENT_NAMES, (3, 3, 3))
+COMMAND_CODEC = TopicCodec(topics.COMMAND_NAMES, (0, 0, 2))
+ESTIMATE_CODEC = TopicCodec(ESTIMATE_LABELS, (0, 0, len(ESTIMATE_LABELS)))
+INTERNALS_CODEC = TopicCodec(INTERNAL_LABELS, (0, 0, len(INTERNAL_LABELS)))
+TRUTH_CODEC = TopicCodec(topics.TRUTH_LABELS, (0, 0, len(topics.TRUTH_LABELS)))
+
+
 # -- measurement --------------------------------------------------------------------------
-def measurement_msg(m: Measurement, stamp_ns: int) -> JointState:
-    pos, vel, eff = topics.measurement_fields(m)
-    return make_joint_state(stamp_ns, topics.MEASUREMENT_NAMES, pos, vel, eff)
+def measurement_bytes(m: Measurement, stamp_ns: int) -> bytes:
+    return MEASUREMENT_CODEC.encode(stamp_ns, *topics.measurement_fields(m))
 
 
-def measurement_from_msg(msg: JointState) -> Tuple[int, Measurement]:
-    """(stamp_ns, Measurement) of a ``/r2r/measurement`` message."""
+def measurement_from_msg(msg) -> Tuple[int, Measurement]:
+    """(stamp_ns, Measurement) of a ``/r2r/measurement`` message (or its bytes)."""
+    if isinstance(msg, bytes):
+        fast = MEASUREMENT_CODEC.decode(msg)
+        if fast is not None:
+            stamp_ns, (th_u, th_r, length, w_u, w_r, v_r, m_u, m_r, tension) = fast
+            return stamp_ns, Measurement(stamp_seconds(stamp_ns), tension, w_u, w_r, th_u,
+                                         th_r, m_u, m_r, v_r, length)
+        msg = _from_bytes(msg)
     _names(msg, topics.MEASUREMENT_NAMES, "measurement")
     if not (len(msg.position) == len(msg.velocity) == len(msg.effort) == 3):
         raise BadMessage("measurement needs 3 positions, velocities and efforts")
@@ -64,12 +144,17 @@ def measurement_from_msg(msg: JointState) -> Tuple[int, Measurement]:
 
 
 # -- command ------------------------------------------------------------------------------
-def command_msg(stamp_ns: int, torque_u: float, torque_r: float) -> JointState:
-    return make_joint_state(stamp_ns, topics.COMMAND_NAMES, effort=(torque_u, torque_r))
+def command_bytes(stamp_ns: int, torque_u: float, torque_r: float) -> bytes:
+    return COMMAND_CODEC.encode(stamp_ns, effort=(torque_u, torque_r))
 
 
-def command_from_msg(msg: JointState) -> Tuple[int, float, float]:
-    """(stamp_ns, M_u, M_r) of a ``/r2r/command`` message."""
+def command_from_msg(msg) -> Tuple[int, float, float]:
+    """(stamp_ns, M_u, M_r) of a ``/r2r/command`` message (or its bytes)."""
+    if isinstance(msg, bytes):
+        fast = COMMAND_CODEC.decode(msg)
+        if fast is not None:
+            return fast[0], fast[1][0], fast[1][1]
+        msg = _from_bytes(msg)
     _names(msg, topics.COMMAND_NAMES, "command")
     if len(msg.effort) != 2:
         raise BadMessage("command needs 2 efforts")
@@ -86,31 +171,43 @@ def _labeled_values(msg: JointState, labels: Sequence[str], what: str) -> Sequen
     return msg.effort
 
 
-def estimate_msg(stamp_ns: int, est: DisturbanceEstimate) -> JointState:
-    return labeled_vector(stamp_ns, ESTIMATE_LABELS, est)
+def estimate_bytes(stamp_ns: int, est: DisturbanceEstimate) -> bytes:
+    return ESTIMATE_CODEC.encode(stamp_ns, effort=est)
 
 
-def estimate_from_msg(msg: JointState) -> Tuple[int, DisturbanceEstimate]:
+def estimate_from_msg(msg) -> Tuple[int, DisturbanceEstimate]:
+    """(stamp_ns, estimate) of a ``/r2r/disturbance_estimate`` message (or its bytes)."""
+    if isinstance(msg, bytes):
+        fast = ESTIMATE_CODEC.decode(msg)
+        if fast is not None:
+            return fast[0], DisturbanceEstimate(*fast[1])
+        msg = _from_bytes(msg)
     values = _labeled_values(msg, ESTIMATE_LABELS, "disturbance estimate")
     return stamp_to_ns(msg), DisturbanceEstimate(*values)
 
 
-def internals_msg(stamp_ns: int, out: ControlOutput) -> JointState:
-    return labeled_vector(stamp_ns, INTERNAL_LABELS, out[3:])
+def internals_bytes(stamp_ns: int, out: ControlOutput) -> bytes:
+    return INTERNALS_CODEC.encode(stamp_ns, effort=out[3:])
 
 
-def surfaces_from_internals(msg: JointState, torque_limit_u: float,
+def surfaces_from_internals(msg, torque_limit_u: float,
                             torque_limit_r: float) -> Tuple[int, Surfaces]:
-    """(stamp_ns, Surfaces) of a ``/r2r/controller/internals`` message; a drive counts as
-    saturated when its unclipped torque exceeds its limit."""
-    v = dict(zip(INTERNAL_LABELS, _labeled_values(msg, INTERNAL_LABELS, "internals")))
-    return stamp_to_ns(msg), Surfaces(v["S_T"], v["S_u"], v["S_r"],
+    """(stamp_ns, Surfaces) of a ``/r2r/controller/internals`` message (or its bytes); a
+    drive counts as saturated when its unclipped torque exceeds its limit."""
+    fast = INTERNALS_CODEC.decode(msg) if isinstance(msg, bytes) else None
+    if fast is not None:
+        stamp_ns, values = fast
+    else:
+        msg = _from_bytes(msg)
+        stamp_ns, values = stamp_to_ns(msg), _labeled_values(msg, INTERNAL_LABELS, "internals")
+    v = dict(zip(INTERNAL_LABELS, values))
+    return stamp_ns, Surfaces(v["S_T"], v["S_u"], v["S_r"],
                                       abs(v["torque_u_unclipped"]) > torque_limit_u,
                                       abs(v["torque_r_unclipped"]) > torque_limit_r)
 
 
-def truth_msg(stamp_ns: int, truth: Truth) -> JointState:
-    return labeled_vector(stamp_ns, topics.TRUTH_LABELS, truth[1:])
+def truth_bytes(stamp_ns: int, truth: Truth) -> bytes:
+    return TRUTH_CODEC.encode(stamp_ns, effort=truth[1:])
 
 
 class Diagnostics:

@@ -26,7 +26,7 @@ from r2r_control import topics
 from r2r_control.core.observers import FuzzyObserver, HighGainObserver, make_observer
 from r2r_control.core.parameters import node_table
 from r2r_control.core.safety import SafetyLimits, check_measurement
-from r2r_control.ros.messages import (BadMessage, Diagnostics, estimate_msg,
+from r2r_control.ros.messages import (BadMessage, Diagnostics, estimate_bytes,
                                       measurement_from_msg, surfaces_from_internals,
                                       stamp_of)
 from r2r_control.ros.node_runtime import (QOS_CONTROL, QOS_LATCHED, QOS_PUBLISH, StackNode,
@@ -55,20 +55,20 @@ class ObserverNode(StackNode):
         needed = []
         if self.kind == "fuzzy":
             needed.append(self.create_subscription(JointState, topics.INTERNALS,
-                                                   self._on_internals, QOS_CONTROL))
+                                                   self._on_internals, QOS_CONTROL, raw=True))
         self.status = StatusFollower(
             self, before_end=lambda: self.diag.publish_if_changed(force=True),
             linger=self.params["loop.linger_timeout"])
         # lockstep fuzzy: hear the controller's surfaces before the plant can start
         self.when_matched(needed if self.lockstep else [], lambda: self.create_subscription(
-            JointState, topics.MEASUREMENT, self._on_measurement, QOS_CONTROL))
+            JointState, topics.MEASUREMENT, self._on_measurement, QOS_CONTROL, raw=True))
 
         self.limits = SafetyLimits.from_flat(self.params)
         self.diag = Diagnostics(self, "observer")
         self._last_est = None
         self._pending = None          # (stamp, Measurement) waiting for its surfaces
         self._last_stamp: Optional[int] = None
-        self._last_msg: Optional[JointState] = None
+        self._last_msg: Optional[bytes] = None
         self._surfaces: Dict[int, Any] = {}   # stamp -> Surfaces (fuzzy)
         self._latest_surfaces = None
         self.get_logger().info(f"observer ready: type {self.kind}, {self.params['loop.mode']}")
@@ -94,7 +94,7 @@ class ObserverNode(StackNode):
         self.get_logger().warn(f"refused {what} #{int(self.diag.counters[label])}: {exc}; "
                                "keeping the last good state", throttle_duration_sec=1.0)
 
-    def _on_measurement(self, msg: JointState) -> None:
+    def _on_measurement(self, msg: bytes) -> None:
         try:
             stamp, m = measurement_from_msg(msg)
             reason = check_measurement(m, self.limits)
@@ -107,7 +107,7 @@ class ObserverNode(StackNode):
             stamp = stamp_of(msg)
             if self._last_est is not None and stamp is not None and (
                     self._last_stamp is None or stamp > self._last_stamp):
-                self.pub_est.publish(estimate_msg(stamp, self._last_est))
+                self.pub_est.publish(estimate_bytes(stamp, self._last_est))
             return
         if stamp == self._last_stamp and self._last_msg is not None:
             self.pub_est.publish(self._last_msg)   # re-sent sample: same answer
@@ -117,7 +117,7 @@ class ObserverNode(StackNode):
         self._pending = (stamp, m)
         self._try_process()
 
-    def _on_internals(self, msg: JointState) -> None:
+    def _on_internals(self, msg: bytes) -> None:
         try:
             stamp, surfaces = surfaces_from_internals(msg, self.lim_u, self.lim_r)
         except BadMessage as exc:
@@ -146,7 +146,7 @@ class ObserverNode(StackNode):
                 surfaces = self._latest_surfaces
         self._pending = None
         est = self.observer.update(m, surfaces)
-        out = estimate_msg(stamp, est)
+        out = estimate_bytes(stamp, est)
         self.pub_est.publish(out)
         self._last_stamp, self._last_msg, self._last_est = stamp, out, est
         self.diag.publish_if_changed(stamp)

@@ -31,7 +31,7 @@ from r2r_control.core.parameters import node_table
 from r2r_control.core.plant import Plant, PlantConfig
 from r2r_control.core.signals import Sinusoid
 from r2r_control.ros.messages import (BadMessage, Diagnostics, command_from_msg,
-                                      measurement_msg, truth_msg)
+                                      measurement_bytes, truth_bytes)
 from r2r_control.ros.node_runtime import (QOS_CONTROL, QOS_PUBLISH, QOS_STATUS, StackNode,
                                           ns_to_stamp,
                                           run_node)
@@ -69,7 +69,8 @@ class PlantNode(StackNode):
         self.pub_status = self.create_publisher(String, topics.STATUS, QOS_STATUS)
         self.pub_clock = (self.create_publisher(ClockMsg, topics.CLOCK, QOS_PUBLISH)
                           if self.mode == "lockstep" else None)
-        self.create_subscription(JointState, topics.COMMAND, self._on_command, QOS_CONTROL)
+        self.create_subscription(JointState, topics.COMMAND, self._on_command, QOS_CONTROL,
+                                 raw=True)
 
         self.diag = Diagnostics(self, "plant")
         self._drop_rng = random.Random(p["plant.noise.seed"] + 1)
@@ -145,8 +146,8 @@ class PlantNode(StackNode):
         if self.mode == "realtime" and drop > 0.0 and self._drop_rng.random() < drop:
             self.diag.bump("dropped_samples")      # fault injection: the sample is lost
         else:
-            self.pub_meas.publish(measurement_msg(m, stamp))
-        self.pub_truth.publish(truth_msg(stamp, self.plant.truth()))
+            self.pub_meas.publish(measurement_bytes(m, stamp))
+        self.pub_truth.publish(truth_bytes(stamp, self.plant.truth()))
         web_event = len(self.plant.events) > self._events_seen
         if web_event:
             for t, text in self.plant.events[self._events_seen:]:
@@ -185,7 +186,7 @@ class PlantNode(StackNode):
                 "latency_p99_ms": 1e3 * percentile(self._latencies, 99)}
 
     # -- commands ------------------------------------------------------------------------------
-    def _on_command(self, msg: JointState) -> None:
+    def _on_command(self, msg: bytes) -> None:
         try:
             stamp, m_u, m_r = command_from_msg(msg)
         except BadMessage as exc:
