@@ -19,7 +19,7 @@ import pytest
 
 from r2r_control.core import parameters as P
 from r2r_control.core.model import R2RModel, R2RParameters
-from r2r_control.core.plant import Plant, PlantConfig
+from r2r_control.core.plant import Plant, PlantConfig, Truth
 from r2r_control.core.simulation import simulate
 
 CHANNELS = ("tension", "unwinder", "rewinder")
@@ -677,3 +677,30 @@ def test_coefficient_cache_matches_fresh_computation():
         fresh = R2RModel(params).coefficients(r_u, r_r)
         assert got == fresh and (got.r_u, got.r_r) == (r_u, r_r)
     assert model.coefficients(0.1, 0.05) is model.coefficients(0.1, 0.05)
+
+
+@pytest.mark.parametrize("mismatch", [1.0, 1.3])
+def test_truth_columns_equal_scalar_truth_bit_for_bit(mismatch):
+    """simulate() computes the ground truth after the loop (Plant.truth_columns, numpy);
+    the plant node publishes Plant.truth() per sample: both must give the same bits, for
+    taut, slack and broken samples, with model mismatch and disturbances."""
+    flat = P.validate({**P.defaults(), "plant.mismatch.inertia_scale": mismatch,
+                       "plant.mismatch.friction_scale": mismatch,
+                       "plant.mismatch.modulus_scale": mismatch,
+                       "disturbance.tension.offset": 0.4})
+    plant = Plant(PlantConfig.from_flat(flat))
+    scalar, inputs, states = [], [], set()
+    for k in range(600):
+        # drive tension up, then let the web go slack, then break it
+        torques = (-2.0, 3.0) if k < 200 else ((2.0, -1.0) if k < 400 else (0.5, 0.5))
+        if k == 450:
+            plant.broken = True
+        states.add(plant.web_state)
+        scalar.append(plant.truth())
+        inputs.append(plant.truth_inputs())
+        plant.step(*torques)
+    assert states == {"taut", "slack", "broken"}
+    columns = plant.truth_columns(np.array(inputs))
+    for i, name in enumerate(Truth._fields):
+        expected = np.array([row[i] for row in scalar])
+        assert np.array_equal(columns[name], expected), name

@@ -20,7 +20,9 @@ Sections (``--sections``, default all):
     same 5-state model in plain floats written inline here (checked against
     ``Plant.step``), and ``Plant.step`` alone.  Rounds interleave all cases; ratios are
     taken per round, then the median.  ``components`` times each call of the loop
-    (observer.update, controller.compute, plant.truth, plant.step, plant.measure).
+    (observer.update, controller.compute, plant.step, plant.measure, and the ground
+    truth: plant.truth per sample as the plant node computes it, plant.truth_inputs per
+    sample plus plant.truth_columns over all samples after the loop, as simulate() does).
 ``transport``
     A ring of three processes (A -> B -> C -> A) relaying a one-label JointState with
     the stack's QoS (``QOS_CONTROL``): cycles/s, round trip p50/p99 and CPU per cycle of
@@ -336,16 +338,20 @@ def _components(flat, steps: int) -> Dict[str, float]:
     lim_r = getattr(controller, "_lim_r", flat["rewinder.torque_limit"])
     pc = time.perf_counter_ns
     acc = dict.fromkeys(("observer.update", "controller.compute", "plant.truth",
-                         "plant.step", "plant.measure"), 0)
+                         "plant.truth_inputs", "plant.step", "plant.measure"), 0)
     surfaces = None
     m = plant.measure()
+    inputs = []
     for _ in range(steps):
         t0 = pc()
         e = observer.update(m, surfaces)
         t1 = pc()
         out = controller.compute(m, e)
         t2 = pc()
-        plant.truth()
+        plant.truth()                   # the plant node's path (one sample)
+        t3 = pc()
+        inputs.append(plant.truth_inputs())   # simulate()'s path (all samples after)
+        acc["plant.truth_inputs"] += pc() - t3
         t3 = pc()
         surfaces = Surfaces(out.S_T, out.S_u, out.S_r, abs(out.torque_u_unclipped) > lim_u,
                             abs(out.torque_r_unclipped) > lim_r)
@@ -359,6 +365,9 @@ def _components(flat, steps: int) -> Dict[str, float]:
         acc["plant.truth"] += t3 - t2
         acc["plant.step"] += t5 - t4
         acc["plant.measure"] += t6 - t5
+    t0 = pc()
+    plant.truth_columns(inputs)
+    acc["plant.truth_columns"] = pc() - t0
     t0 = pc()
     for _ in range(steps):
         pc()
@@ -1276,7 +1285,8 @@ def table(doc: Dict[str, Any]) -> str:
         comp = c["components_us"].get("hgdob", {})
         add("core", "hgdob loop parts, us/call", ", ".join(
             f"{k.split('.')[-1] if k.startswith('plant') else k.split('.')[0]} {v:.1f}"
-            for k, v in comp.items() if k != "timer_overhead_us"))
+            for k, v in comp.items() if k != "timer_overhead_us"),
+            "truth: node per sample; truth_inputs + truth_columns: simulate()")
     t = doc.get("transport")
     if t and "error" not in t:
         for key in ("events", "single", "events_clock10"):

@@ -165,45 +165,47 @@ class CascadedSMC:
                    PiecewiseLinear(params["setpoint.line_speed.times"],
                                    params["setpoint.line_speed.values"]), safety)
 
-    def _switch(self, s: float, phi: float) -> float:
-        return sign(s) if self.gains.switching == SIGN else saturation(s, phi)
-
     def compute(self, m: Measurement,
                 estimate: Optional[DisturbanceEstimate] = None) -> ControlOutput:
         """Torque commands for measurement ``m`` and disturbance estimate ``estimate``."""
-        est = estimate or ZERO_ESTIMATE
+        d_T, d_u, d_r = estimate or ZERO_ESTIMATE
         g = self.gains
         model = self.model
-        T, w_u, w_r = m.tension, m.omega_u, m.omega_r
-        r_u, r_r = model.radii(m.theta_u, m.theta_r)
-        dr_u, dr_r = model.radius_rates(w_u, w_r)
+        t, T, w_u, w_r = m.t, m.tension, m.omega_u, m.omega_r
+        # radii (eq. 20), their rates (eqs. 5, 12) and eq. 19, as R2RModel.radii,
+        # radius_rates and coefficients give them
+        k_a = model._a_over_2pi
+        r_u, r_r = model._Ru0 - k_a * m.theta_u, model._Rr0 + k_a * m.theta_r
+        dr_u, dr_r = -k_a * w_u, k_a * w_r
         c = model.coefficients(r_u, r_r)
-        T_ref, dT_ref = self.tension_ref.value_and_slope(m.t)
-        v_ref, dv_ref = self.line_speed_ref.value_and_slope(m.t)
+        T_ref, dT_ref = self.tension_ref.value_and_slope(t)
+        v_ref, dv_ref = self.line_speed_ref.value_and_slope(t)
+        use_sign = g.switching == SIGN
 
         # 1. rewinder speed loop (eqs. 28, 36-37, 62/72)
         W_rd = v_ref / r_r
         dW_rd = dv_ref / r_r - v_ref * dr_r / (r_r * r_r)
         S_r = w_r - W_rd
-        f_r, g_r = model.rewinder_terms(c, T, w_r)
-        M_r_raw = (-f_r - est.d_r + dW_rd - g.k_r1 * self._switch(S_r, g.phi_r)
-                   - g.k_r2 * S_r) / g_r
-        M_r = min(max(M_r_raw, -self._lim_r), self._lim_r)
+        f_r, g_r = c.c9 * T + c.c10 * w_r + c.c11 * w_r * w_r, c.c8      # eq. 23
+        sw_r = sign(S_r) if use_sign else saturation(S_r, g.phi_r)
+        M_r_raw = (-f_r - d_r + dW_rd - g.k_r1 * sw_r - g.k_r2 * S_r) / g_r
+        lim_r = self._lim_r
+        M_r = min(max(M_r_raw, -lim_r), lim_r)
 
         # 2. tension loop -> virtual unwinder speed (eqs. 26, 31-32, 60/70)
         S_T = T - T_ref
-        f_T, g_T = model.tension_terms(c, T, w_u, w_r)
-        if g.switching == SIGN:
+        f_T, g_T = c.c2 * w_r * T + c.c3 * w_r, c.c1                     # eq. 21
+        if use_sign:
             sw_T, dsw_T = sign(S_T), 0.0
         else:
             sw_T = saturation(S_T, g.phi_T)
             dsw_T = 1.0 / g.phi_T if abs(S_T) < g.phi_T else 0.0
-        N = -f_T - est.d_T + dT_ref - g.k_T1 * sw_T - g.k_T2 * S_T
+        N = -f_T - d_T + dT_ref - g.k_T1 * sw_T - g.k_T2 * S_T
         W_ud = N / g_T
 
         # analytic dW_ud/dt (see module docstring)
-        dT_hat = f_T + g_T * w_u + est.d_T
-        dw_r_hat = f_r + g_r * M_r + est.d_r
+        dT_hat = f_T + g_T * w_u + d_T
+        dw_r_hat = f_r + g_r * M_r + d_r
         dS_T = dT_hat - dT_ref
         dc2 = c.c2 * dr_r / r_r
         dc3 = c.c3 * dr_r / r_r
@@ -214,13 +216,14 @@ class CascadedSMC:
 
         # 3. unwinder speed loop (eqs. 27, 34-35, 61/71)
         S_u = w_u - W_ud
-        f_u, g_u = model.unwinder_terms(c, T, w_u)
-        M_u_raw = (-f_u - est.d_u + dW_ud - g.k_u1 * self._switch(S_u, g.phi_u)
-                   - g.k_u2 * S_u) / g_u
-        M_u = min(max(M_u_raw, -self._lim_u), self._lim_u)
+        f_u, g_u = c.c5 * T + c.c6 * w_u + c.c7 * w_u * w_u, c.c4        # eq. 22
+        sw_u = sign(S_u) if use_sign else saturation(S_u, g.phi_u)
+        M_u_raw = (-f_u - d_u + dW_ud - g.k_u1 * sw_u - g.k_u2 * S_u) / g_u
+        lim_u = self._lim_u
+        M_u = min(max(M_u_raw, -lim_u), lim_u)
 
-        M_u, M_r, safe = supervise(self.safety, m.t, T, M_u, M_r, self._last_torques,
+        M_u, M_r, safe = supervise(self.safety, t, T, M_u, M_r, self._last_torques,
                                    "controller")
         self._last_torques = (M_u, M_r)
-        return ControlOutput(m.t, M_u, M_r, S_T, S_u, S_r, W_ud, dW_ud, W_rd, dW_rd,
+        return ControlOutput(t, M_u, M_r, S_T, S_u, S_r, W_ud, dW_ud, W_rd, dW_rd,
                              T_ref, v_ref, M_u_raw, M_r_raw, safe)

@@ -197,8 +197,11 @@ class R2RModel:
 
     def inertias(self, r_u: float, r_r: float) -> Tuple[float, float]:
         """J_u, J_r from the radii (eq. 3), kg m^2."""
-        return (self._Ju0 + self._half_rho_w_pi * (r_u ** 4 - self._Rcu4),
-                self._Jr0 + self._half_rho_w_pi * (r_r ** 4 - self._Rcr4))
+        # r^4 as (r r)(r r): plain multiplications give the same bits for floats and for
+        # numpy arrays (coefficients_of serves both)
+        r_u2, r_r2 = r_u * r_u, r_r * r_r
+        return (self._Ju0 + self._half_rho_w_pi * (r_u2 * r_u2 - self._Rcu4),
+                self._Jr0 + self._half_rho_w_pi * (r_r2 * r_r2 - self._Rcr4))
 
     # -- eq. 19 ---------------------------------------------------------------------
     def coefficients(self, r_u: float, r_r: float) -> Coefficients:
@@ -211,26 +214,30 @@ class R2RModel:
         last = self._last_coefficients
         if last is not None and last.r_u == r_u and last.r_r == r_r:
             return last
+        c = self._last_coefficients = self.coefficients_of(r_u, r_r)
+        return c
+
+    def coefficients_of(self, r_u, r_r) -> Coefficients:
+        """c1..c11 of eq. 19 without the cache; ``r_u``, ``r_r`` may be floats or numpy
+        arrays (only +, -, *, / are used, so both give the same bits)."""
         J_u, J_r = self.inertias(r_u, r_r)
         es_over_L = self._es / self._L
         awr = self._a_w_rho
         L = self._L
-        c = Coefficients(
+        return Coefficients(
             r_u * self._T_in / L - es_over_L * r_u,     # c1
             -r_r / L,                                     # c2
             es_over_L * r_r,                              # c3
             -1.0 / J_u,                                   # c4
             r_u / J_u,                                    # c5
             -self._bu / J_u,                              # c6
-            awr * r_u ** 3 / J_u,                         # c7
+            awr * (r_u * r_u * r_u) / J_u,                # c7
             1.0 / J_r,                                    # c8
             -r_r / J_r,                                   # c9
             -self._br / J_r,                              # c10
-            -awr * r_r ** 3 / J_r,                        # c11
+            -awr * (r_r * r_r * r_r) / J_r,               # c11
             r_u, r_r, J_u, J_r,
         )
-        self._last_coefficients = c
-        return c
 
     @staticmethod
     def tension_terms(c: Coefficients, tension: float, omega_u: float,

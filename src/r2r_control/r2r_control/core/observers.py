@@ -131,40 +131,46 @@ class HighGainObserver:
             self._beta = tuple(1.0 / e for e in self.eps)
 
     def reset(self) -> None:
-        self._chi: Optional[list] = None
+        self._chi: Optional[Tuple[float, float, float]] = None
         self._prev: Optional[Tuple[float, ...]] = None
         self._d = ZERO_ESTIMATE
 
     def _model_terms(self, m: Measurement):
-        """(F_T, f_u, g_u, f_r, g_r) at a sample; F_T = f_T + g_T omega_u."""
-        c = self.model.coefficients(*self.model.radii(m.theta_u, m.theta_r))
-        f_T, g_T = self.model.tension_terms(c, m.tension, m.omega_u, m.omega_r)
-        f_u, g_u = self.model.unwinder_terms(c, m.tension, m.omega_u)
-        f_r, g_r = self.model.rewinder_terms(c, m.tension, m.omega_r)
-        return f_T + g_T * m.omega_u, f_u, g_u, f_r, g_r
+        """(F_T, f_u, g_u, f_r, g_r) at a sample; F_T = f_T + g_T omega_u (eqs. 21-23,
+        written out as R2RModel's tension/unwinder/rewinder_terms compute them)."""
+        model = self.model
+        c = model.coefficients(*model.radii(m.theta_u, m.theta_r))
+        T, w_u, w_r = m.tension, m.omega_u, m.omega_r
+        return ((c.c2 * w_r * T + c.c3 * w_r) + c.c1 * w_u,
+                c.c5 * T + c.c6 * w_u + c.c7 * w_u * w_u, c.c4,
+                c.c9 * T + c.c10 * w_r + c.c11 * w_r * w_r, c.c8)
 
     def update(self, m: Measurement, surfaces: Optional[Surfaces] = None) -> DisturbanceEstimate:
-        x = (m.tension, m.omega_u, m.omega_r)
+        x_T, x_u, x_r = m.tension, m.omega_u, m.omega_r
         terms = self._model_terms(m)
+        b_T, b_u, b_r = self._beta
         if self._chi is None:
             # start with d_bar = 0: chi = -beta x (eq. 53)
-            self._chi = [-b * xi for b, xi in zip(self._beta, x)]
+            chi_T, chi_u, chi_r = -b_T * x_T, -b_u * x_u, -b_r * x_r
         else:
-            x0, t0 = self._prev
+            (p_T, p_u, p_r), t0 = self._prev
             F_T0, f_u0, g_u0, f_r0, g_r0 = t0
             F_T1, f_u1, g_u1, f_r1, g_r1 = terms
             if self.discretization == "exact":
-                rates = (0.5 * (F_T0 + F_T1),
-                         0.5 * (f_u0 + f_u1) + 0.5 * (g_u0 + g_u1) * m.torque_u,
-                         0.5 * (f_r0 + f_r1) + 0.5 * (g_r0 + g_r1) * m.torque_r)
+                rate_T = 0.5 * (F_T0 + F_T1)
+                rate_u = 0.5 * (f_u0 + f_u1) + 0.5 * (g_u0 + g_u1) * m.torque_u
+                rate_r = 0.5 * (f_r0 + f_r1) + 0.5 * (g_r0 + g_r1) * m.torque_r
             else:  # Euler evaluates the model at the start of the interval
-                rates = (F_T0, f_u0 + g_u0 * m.torque_u, f_r0 + g_r0 * m.torque_r)
-            self._chi = [a * chi - (1.0 - a) * (b * xp + rate)
-                         for a, b, chi, xp, rate in zip(self._alpha, self._beta, self._chi,
-                                                        x0, rates)]
-        self._prev = (x, terms)
-        d = [chi + b * xi for chi, b, xi in zip(self._chi, self._beta, x)]
-        self._d = DisturbanceEstimate(*d)
+                rate_T, rate_u, rate_r = (F_T0, f_u0 + g_u0 * m.torque_u,
+                                          f_r0 + g_r0 * m.torque_r)
+            a_T, a_u, a_r = self._alpha
+            chi_T, chi_u, chi_r = self._chi
+            chi_T = a_T * chi_T - (1.0 - a_T) * (b_T * p_T + rate_T)
+            chi_u = a_u * chi_u - (1.0 - a_u) * (b_u * p_u + rate_u)
+            chi_r = a_r * chi_r - (1.0 - a_r) * (b_r * p_r + rate_r)
+        self._chi = (chi_T, chi_u, chi_r)
+        self._prev = ((x_T, x_u, x_r), terms)
+        self._d = DisturbanceEstimate(chi_T + b_T * x_T, chi_u + b_u * x_u, chi_r + b_r * x_r)
         return self._d
 
 
@@ -246,6 +252,8 @@ class FuzzyObserver:
             s = (surfaces.S_T, surfaces.S_u, surfaces.S_r)
             frozen = (surfaces.saturated_u, surfaces.saturated_u, surfaces.saturated_r)
         h = self.period
+        leak = h * self.leakage
+        exp = math.exp
         out = []
         for i in range(3):
             si = s[i]
@@ -253,16 +261,25 @@ class FuzzyObserver:
                 si, frozen_i = 0.0, True     # never let a NaN into the weights
             else:
                 frozen_i = frozen[i]
-            lam = self._lambda(i, si)
+            k = self._inv_width2[i]
+            # Lambda(S) (eqs. 74-76), as _lambda computes it
+            z = [exp(-(si - c) * (si - c) * k) for c in self._centre_list[i]]
+            total = sum(z)
+            if total > 1e-300:
+                inv = 1.0 / total
+                lam = [zi * inv for zi in z]
+            else:
+                lam = self._lambda(i, si)
             w = self._w[i]
             if not frozen_i:
                 gain = h * self.sigmas[i] * si
-                leak = h * self.leakage
                 b = self.bounds[i]
-                w = [wj + gain * lj - leak * wj for wj, lj in zip(w, lam)]  # eqs. 77-79
-                w = [b if wj > b else (-b if wj < -b else wj) for wj in w]  # projection
+                w = []
+                for wj, lj in zip(self._w[i], lam):
+                    wj = wj + gain * lj - leak * wj                        # eqs. 77-79
+                    w.append(b if wj > b else (-b if wj < -b else wj))    # projection
                 self._w[i] = w
-            out.append(sum(wj * lj for wj, lj in zip(w, lam)))
+            out.append(sum([wj * lj for wj, lj in zip(w, lam)]))
         return DisturbanceEstimate(*out)
 
 

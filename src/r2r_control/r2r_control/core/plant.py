@@ -31,7 +31,9 @@ from __future__ import annotations
 import math
 import random
 from dataclasses import dataclass
-from typing import Any, Mapping, NamedTuple, Optional, Tuple
+from typing import Any, Dict, Mapping, NamedTuple, Optional, Tuple
+
+import numpy as np
 
 from .model import R2RModel, R2RParameters
 from .signals import Sinusoid
@@ -172,7 +174,16 @@ class Plant:
         self._lim_u = config.true.unwinder.torque_limit
         self._lim_r = config.true.rewinder.torque_limit
         self._period_ns = config.period_ns
+        self._constants = self._integration_constants()
         self.reset()
+
+    def set_disturbance(self, channel: str, signal: Sinusoid) -> None:
+        """Replace the external disturbance ``channel`` (``"d_T"``, ``"d_u"`` or
+        ``"d_r"``) from the next step on."""
+        if channel not in ("d_T", "d_u", "d_r"):
+            raise ValueError(f"unknown disturbance channel {channel!r}")
+        setattr(self.config, channel, signal)
+        self._constants = self._integration_constants()
 
     # -- state -------------------------------------------------------------------------
     def reset(self) -> None:
@@ -242,32 +253,30 @@ class Plant:
             t += h
         return x
 
+    def _integration_constants(self) -> tuple:
+        """What :meth:`_integrate` needs of the configuration, computed once."""
+        cfg = self.config
+        p = self._p
+        h = cfg.period / cfg.substeps
+        hrwp = self.model._half_rho_w_pi
+        return (cfg.substeps, h, 0.5 * h, h / 6.0, self._L, self._es / self._L,
+                self._T_in / self._L, self._a_over_2pi, hrwp, self.model._a_w_rho,
+                self._Ru0, self._Rr0,
+                p.unwinder.core_inertia - hrwp * p.unwinder.core_radius ** 4,
+                p.rewinder.core_inertia - hrwp * p.rewinder.core_radius ** 4,
+                p.unwinder.friction, p.rewinder.friction,
+                tuple((sig.offset, sig.amplitude, sig.frequency, sig.phase)
+                      for sig in (cfg.d_T, cfg.d_u, cfg.d_r)))
+
     def _integrate(self, t: float, x, m_u: float, m_r: float) -> list:
         """RK4 over one control period, the same arithmetic as :meth:`rk4_reference` but
         with eqs. 1, 3, 18-20 inlined on plain floats (no objects per stage): this is the
         hot path of every simulation (~4x faster than the reference)."""
-        cfg = self.config
-        n = cfg.substeps
-        h = cfg.period / n
-        hh = 0.5 * h
-        h6 = h / 6.0
-        p = self._p
-        L = self._L
-        es_L = self._es / L
-        Tin_L = self._T_in / L
-        k_a = self._a_over_2pi
-        hrwp = self.model._half_rho_w_pi
-        awr = self.model._a_w_rho
-        Ru0, Rr0 = self._Ru0, self._Rr0
-        Ju_c = p.unwinder.core_inertia - hrwp * p.unwinder.core_radius ** 4
-        Jr_c = p.rewinder.core_inertia - hrwp * p.rewinder.core_radius ** 4
-        bu, br = p.unwinder.friction, p.rewinder.friction
-        dT_sig, du_sig, dr_sig = cfg.d_T, cfg.d_u, cfg.d_r
+        (n, h, hh, h6, L, es_L, Tin_L, k_a, hrwp, awr, Ru0, Rr0, Ju_c, Jr_c, bu, br,
+         signals) = self._constants
+        (oT, aT, fT, pT), (ou, au, fu, pu), (o_r, a_r, f_r, p_r) = signals
         broken = self.broken
         sin = math.sin
-
-        def dist(sig, tt):
-            return sig.offset + sig.amplitude * sin(sig.frequency * tt + sig.phase)
 
         def rates(z, wu, wr, thu, thr, dT, du, dr):
             r_u = Ru0 - k_a * thu
@@ -290,16 +299,19 @@ class Plant:
         for _ in range(n):
             tm = t + hh
             te = t + h
-            d0 = (dist(dT_sig, t), dist(du_sig, t), dist(dr_sig, t))
-            dm = (dist(dT_sig, tm), dist(du_sig, tm), dist(dr_sig, tm))
-            d1 = (dist(dT_sig, te), dist(du_sig, te), dist(dr_sig, te))
-            a1, a2, a3, a4, a5 = rates(z, wu, wr, thu, thr, *d0)
+            # the Section 5 disturbances (Sinusoid) at the start, middle and end
+            a1, a2, a3, a4, a5 = rates(z, wu, wr, thu, thr, oT + aT * sin(fT * t + pT),
+                                       ou + au * sin(fu * t + pu), o_r + a_r * sin(f_r * t + p_r))
+            dmT = oT + aT * sin(fT * tm + pT)
+            dmu = ou + au * sin(fu * tm + pu)
+            dmr = o_r + a_r * sin(f_r * tm + p_r)
             b1, b2, b3, b4, b5 = rates(z + hh * a1, wu + hh * a2, wr + hh * a3, thu + hh * a4,
-                                       thr + hh * a5, *dm)
+                                       thr + hh * a5, dmT, dmu, dmr)
             c1, c2, c3, c4, c5 = rates(z + hh * b1, wu + hh * b2, wr + hh * b3, thu + hh * b4,
-                                       thr + hh * b5, *dm)
+                                       thr + hh * b5, dmT, dmu, dmr)
             e1, e2, e3, e4, e5 = rates(z + h * c1, wu + h * c2, wr + h * c3, thu + h * c4,
-                                       thr + h * c5, *d1)
+                                       thr + h * c5, oT + aT * sin(fT * te + pT),
+                                       ou + au * sin(fu * te + pu), o_r + a_r * sin(f_r * te + p_r))
             z += h6 * (a1 + 2.0 * b1 + 2.0 * c1 + e1)
             wu += h6 * (a2 + 2.0 * b2 + 2.0 * c2 + e2)
             wr += h6 * (a3 + 2.0 * b3 + 2.0 * c3 + e3)
@@ -353,7 +365,9 @@ class Plant:
         if r_u <= self._Rcu:
             return (f"unwinder reached its core (r_u = {r_u:.6g} m <= core radius "
                     f"{self._Rcu:g} m) at t = {self.t:.6g} s")
-        if not all(math.isfinite(v) for v in self.state):
+        # one isfinite of the sum; the exact test only when it fails (a finite overflow)
+        if not math.isfinite(z + w_u + w_r + th_u + th_r) and not all(
+                math.isfinite(v) for v in self.state):
             return f"plant state is not finite at t = {self.t:.6g} s"
         return None
 
@@ -375,19 +389,63 @@ class Plant:
 
     def truth(self) -> Truth:
         """Ground truth at the current time (lumped disturbances w.r.t. the nominal model)."""
-        z, w_u, w_r, th_u, th_r = self.state
-        tension = z if (z > 0.0 and not self.broken) else 0.0
-        m_u, m_r = self.applied
-        t = self.t
-        dz, dw_u, dw_r, _, _ = self.derivatives(t, self.state, m_u, m_r)
-        if (z <= 0.0 and dz < 0.0) or self.broken:
-            dT = 0.0
-        else:
-            dT = dz
-        nT, nu, nr = self.nominal_model.rates(tension, w_u, w_r, th_u, th_r, m_u, m_r)
-        r_u, r_r = self.model.radii(th_u, th_r)
-        J_u, J_r = self.model.inertias(r_u, r_r)
         cfg = self.config
-        slack = -z * self._L / self._es if z < 0.0 else 0.0
-        return Truth(t, tension, w_u, w_r, r_u, r_r, J_u, J_r, dT - nT, dw_u - nu, dw_r - nr,
-                     cfg.d_T(t), cfg.d_u(t), cfg.d_r(t), slack, 1.0 if self.broken else 0.0)
+        t = self.t
+        z, w_u, w_r, th_u, th_r = self.state
+        m_u, m_r = self.applied
+        return Truth(*self._truth_math(t, z, w_u, w_r, th_u, th_r, m_u, m_r,
+                                       1.0 if self.broken else 0.0,
+                                       cfg.d_T(t), cfg.d_u(t), cfg.d_r(t), _select,
+                                       self.nominal_model.coefficients))
+
+    def truth_inputs(self) -> Tuple[float, ...]:
+        """What :meth:`truth_columns` needs of the current sample: (t, the state, the
+        applied torques, broken as 0/1)."""
+        z, w_u, w_r, th_u, th_r = self.state
+        return (self.t, z, w_u, w_r, th_u, th_r, self.applied[0], self.applied[1],
+                1.0 if self.broken else 0.0)
+
+    def truth_columns(self, inputs: np.ndarray) -> Dict[str, np.ndarray]:
+        """:meth:`truth` of many samples at once, bit for bit: ``inputs`` holds one row of
+        :meth:`truth_inputs` per sample; the result has a column per :class:`Truth`
+        field.  (The disturbance signals use math.sin per sample, as :meth:`truth` does.)"""
+        inputs = np.asarray(inputs, dtype=float).reshape(-1, 9)
+        t = inputs[:, 0]
+        times = t.tolist()
+        cfg = self.config
+        ext = [np.array([sig(tt) for tt in times], dtype=float)
+               for sig in (cfg.d_T, cfg.d_u, cfg.d_r)]
+        columns = self._truth_math(*inputs.T, *ext, np.where,
+                                   self.nominal_model.coefficients_of)
+        return {name: np.broadcast_to(np.asarray(col, dtype=float), t.shape).copy()
+                for name, col in zip(Truth._fields, columns)}
+
+    def _truth_math(self, t, z, w_u, w_r, th_u, th_r, m_u, m_r, broken, e_T, e_u, e_r,
+                    where, nominal_coefficients) -> tuple:
+        """The Truth fields from the state, for floats (``where`` = :func:`_select`) or
+        numpy arrays (``np.where``): only +, -, *, / and comparisons, so both give the same
+        bits.  d_* = (true rates of eqs. 1, 18-19 with the external disturbances e_*)
+        minus the nominal model's rates, the tension rate taken as 0 while the web is
+        slack and falling further or broken."""
+        taut = (z > 0.0) & (broken == 0.0)
+        tension = where(taut, z, 0.0)
+        r_u = self._Ru0 - self._a_over_2pi * th_u
+        r_r = self._Rr0 + self._a_over_2pi * th_r
+        c = self.model.coefficients_of(r_u, r_r)
+        n = nominal_coefficients(r_u, r_r)
+        dz = c.c1 * w_u + c.c2 * w_r * tension + c.c3 * w_r + e_T
+        dT = where(((z <= 0.0) & (dz < 0.0)) | (broken != 0.0), 0.0, dz)
+        dw_u = c.c4 * m_u + c.c5 * tension + c.c6 * w_u + c.c7 * w_u * w_u + e_u
+        dw_r = c.c8 * m_r + c.c9 * tension + c.c10 * w_r + c.c11 * w_r * w_r + e_r
+        # the nominal rates as R2RModel.rates computes them (f + g u)
+        n_T = (n.c2 * w_r * tension + n.c3 * w_r) + n.c1 * w_u
+        n_u = (n.c5 * tension + n.c6 * w_u + n.c7 * w_u * w_u) + n.c4 * m_u
+        n_r = (n.c9 * tension + n.c10 * w_r + n.c11 * w_r * w_r) + n.c8 * m_r
+        slack = where(z < 0.0, -z * self._L / self._es, 0.0)
+        return (t, tension, w_u, w_r, r_u, r_r, c.J_u, c.J_r, dT - n_T, dw_u - n_u,
+                dw_r - n_r, e_T, e_u, e_r, slack, broken)
+
+
+def _select(condition, if_true, if_false):
+    """Scalar ``np.where``."""
+    return if_true if condition else if_false

@@ -93,11 +93,16 @@ class _Rows:
         self.chunks: list = []
 
     def append(self, row) -> None:
-        rows = self.rows
-        rows.append(row)
-        if len(rows) >= _CHUNK:
-            self.chunks.append(np.array(rows, dtype=float))
-            self.rows = []
+        self.rows.append(row)
+        if len(self.rows) >= _CHUNK:
+            self.pack()
+
+    def pack(self) -> None:
+        """Move the rows into an array (the list object stays, so a bound
+        ``rows.append`` remains valid)."""
+        if self.rows:
+            self.chunks.append(np.array(self.rows, dtype=float))
+            self.rows.clear()
 
     def array(self) -> np.ndarray:
         parts = self.chunks + ([np.array(self.rows, dtype=float)] if self.rows else [])
@@ -144,41 +149,52 @@ def simulate(params: Optional[Mapping[str, Any]] = None, **overrides: Any) -> Si
     end_reason = None
     # rows go to lists (an append costs a fraction of a numpy row write), turned into
     # arrays every _CHUNK rows so that a long run keeps numpy's memory footprint
+    # the ground truth is computed after the loop, for all samples at once and bit for
+    # bit as Plant.truth() (what the plant node publishes), from the state of each sample
     meas_rows, truth_rows, est_rows, ctrl_rows = (_Rows(len(MEASUREMENT_LABELS)),
-                                                  _Rows(len(TRUTH_LABELS)), _Rows(3),
+                                                  _Rows(9), _Rows(3),
                                                   _Rows(len(ControlOutput._fields)))
+    groups = (meas_rows, truth_rows, est_rows, ctrl_rows)
+    add_meas, add_truth, add_est, add_ctrl = (g.rows.append for g in groups)
+    meas_list = meas_rows.rows
+    update, compute, step = observer.update, controller.compute, plant.step
+    measure, truth_inputs = plant.measure, plant.truth_inputs
     k = 0
-    m = plant.measure()
+    m = measure()
     while True:
-        e = observer.update(m, surfaces)
-        out = controller.compute(m, e)
-        meas_rows.append(m)
-        truth_rows.append(plant.truth())
-        est_rows.append(e)
-        ctrl_rows.append(out)
+        e = update(m, surfaces)
+        out = compute(m, e)
+        add_meas(m)
+        add_truth(truth_inputs())
+        add_est(e)
+        add_ctrl(out)
         if k == n_steps:
             break
+        if len(meas_list) >= _CHUNK:
+            for g in groups:
+                g.pack()
         surfaces = Surfaces(out.S_T, out.S_u, out.S_r,
                             abs(out.torque_u_unclipped) > lim_u,
                             abs(out.torque_r_unclipped) > lim_r)
-        end_reason = plant.step(out.torque_u, out.torque_r)
+        end_reason = step(out.torque_u, out.torque_r)
         k += 1
         if end_reason:
             # record the final state reached, then stop
-            m = plant.measure()
-            meas_rows.append(m)
-            truth_rows.append(plant.truth())
-            est_rows.append(e)
-            ctrl_rows.append(out)
+            m = measure()
+            add_meas(m)
+            add_truth(truth_inputs())
+            add_est(e)
+            add_ctrl(out)
             break
-        m = plant.measure()
+        m = measure()
 
-    meas, truth, est, ctrl = (r.array() for r in (meas_rows, truth_rows, est_rows, ctrl_rows))
+    meas, truth_in, est, ctrl = (r.array() for r in (meas_rows, truth_rows, est_rows, ctrl_rows))
     rows = k + 1
+    truth = plant.truth_columns(truth_in[:rows])
     result = SimulationResult(
         params=dict(flat),
         measurement={name: meas[:rows, i].copy() for i, name in enumerate(MEASUREMENT_LABELS)},
-        truth={name: truth[:rows, i].copy() for i, name in enumerate(TRUTH_LABELS)},
+        truth=truth,
         estimate={name: est[:rows, i].copy() for i, name in enumerate(ESTIMATE_LABELS)},
         control={name: ctrl[:rows, i].copy() for i, name in enumerate(ControlOutput._fields)},
         end_reason=end_reason,

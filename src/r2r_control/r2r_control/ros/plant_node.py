@@ -109,10 +109,9 @@ class PlantNode(StackNode):
     # -- parameters ---------------------------------------------------------------------
     def _on_params(self, changed: Dict[str, Any]) -> None:
         self.params.update(changed)
-        cfg = self.plant.config
         for ch, attr in (("tension", "d_T"), ("unwinder", "d_u"), ("rewinder", "d_r")):
             if any(k.startswith(f"disturbance.{ch}.") for k in changed):
-                setattr(cfg, attr, Sinusoid.from_flat(self.params, ch))
+                self.plant.set_disturbance(attr, Sinusoid.from_flat(self.params, ch))
 
     # -- start ------------------------------------------------------------------------------
     def _try_start(self) -> None:
