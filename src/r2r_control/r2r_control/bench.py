@@ -48,7 +48,10 @@ Sections (``--sections``, default all):
 ``realtime``
     The same stack in real time at 1 kHz and 2 kHz (``--short``: 1 kHz only): achieved
     rate, state-to-command latency p50/p99 and late-command fraction from the plant's
-    final ``/r2r/status`` read from the bag, CPU per node.
+    final ``/r2r/status`` read from the bag, CPU per node.  With SCHED_FIFO only at
+    ``realtime_fifo_rates`` (1 kHz): at a rate beyond the machine, real-time threads
+    that never block leave the rest of the machine only the kernel's 5 % RT-throttling
+    share, and a 10 s run at 2 kHz was seen to crawl for minutes.
 ``recording``
     From the runs above: recorded messages per second, the loss check (``complete``:
     the bag has one ``/r2r/measurement`` and one ``/r2r/truth`` per sample, the topics
@@ -103,7 +106,7 @@ MODES = {
              "ring_configs": ("events", "single", "events_clock10"),
              "lockstep_duration": 10.0, "realtime_duration": 10.0,
              "realtime_rates": (1000.0, 2000.0), "realtime_priorities": (0, 50),
-             "lockstep_priority": 50,
+             "realtime_fifo_rates": (1000.0,), "lockstep_priority": 50,
              "scale_lengths": (60.0, 600.0), "sweep_runs": 16, "sweep_duration": 5.0,
              "sweep_rounds": 3, "sweep_workers_max": 8},
 }
@@ -1032,6 +1035,8 @@ def bench_realtime(stack: StackBench, cfg: Dict[str, Any]) -> Dict[str, Any]:
     out: Dict[str, Any] = {}
     for priority in cfg["realtime_priorities"]:
         for rate in cfg["realtime_rates"]:
+            if priority and rate not in cfg.get("realtime_fifo_rates", cfg["realtime_rates"]):
+                continue        # SCHED_FIFO beyond the machine: see the module notes
             key = f"{int(rate)}hz" + (f"_fifo{priority}" if priority else "")
             res = stack.run(f"realtime_{key}", "realtime", cfg["realtime_duration"], rate,
                             extra={"loop.realtime_priority": str(int(priority))})

@@ -47,6 +47,7 @@ so the in-process simulation uses them too.
 from __future__ import annotations
 
 import math
+from operator import mul
 from typing import Any, Mapping, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
@@ -274,12 +275,11 @@ class FuzzyObserver:
             if not frozen_i:
                 gain = h * self.sigmas[i] * si
                 b = self.bounds[i]
-                w = []
-                for wj, lj in zip(self._w[i], lam):
-                    wj = wj + gain * lj - leak * wj                        # eqs. 77-79
-                    w.append(b if wj > b else (-b if wj < -b else wj))    # projection
+                nb = -b
+                w = [b if wj > b else (nb if wj < nb else wj)                  # projection
+                     for wj in [wj + gain * lj - leak * wj for wj, lj in zip(w, lam)]]  # 77-79
                 self._w[i] = w
-            out.append(sum([wj * lj for wj, lj in zip(w, lam)]))
+            out.append(sum(map(mul, w, lam)))       # d_hat = D . Lambda(S) (eq. 74)
         return DisturbanceEstimate(*out)
 
 
