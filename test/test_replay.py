@@ -133,11 +133,14 @@ class _Listener:
 
 
 def test_rate_changes_wall_time_not_content(tmp_path, ros_env):
-    src = write_result_bag(simulate(loop__duration=1.0, observer__type="fuzzy"),
-                           str(tmp_path / "fuzzy"))
+    # 2 s at 250 Hz: at --rate 4 that is 2000 messages/s, which the listener in this
+    # process keeps up with on a slow machine (at 1 kHz, 8000 messages/s, it once could
+    # not, and the receive times measured the listener instead of the replay)
+    src = write_result_bag(simulate(loop__duration=2.0, loop__rate_hz=250.0,
+                                    observer__type="fuzzy"), str(tmp_path / "fuzzy"))
     wanted = (topics.MEASUREMENT, topics.TRUTH)
     original = _bag_raw(src, wanted)
-    assert len(original) == 2 * 1001
+    assert len(original) == 2 * 501
     listener = _Listener(wanted)
     spans = {}
     try:
@@ -157,8 +160,9 @@ def test_rate_changes_wall_time_not_content(tmp_path, ros_env):
             spans[rate] = float(np.percentile(times, 90) - np.percentile(times, 10))
     finally:
         listener.close()
-    # 0.8 s of bag: ~0.8 s at rate 1, ~0.2 s at rate 4 (loose: only the ordering)
-    assert spans["1.0"] > 0.5, spans
+    print(f"[replay] 10-90 % receive span: {spans}")
+    # 1.6 s of bag: ~1.6 s at rate 1, ~0.4 s at rate 4 (loose: only the ordering)
+    assert spans["1.0"] > 1.0, spans
     assert spans["1.0"] > 2.0 * spans["4.0"], spans
 
 
