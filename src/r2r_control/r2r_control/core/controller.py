@@ -172,12 +172,13 @@ class CascadedSMC:
         g = self.gains
         model = self.model
         t, T, w_u, w_r = m.t, m.tension, m.omega_u, m.omega_r
-        # radii (eq. 20), their rates (eqs. 5, 12) and eq. 19, as R2RModel.radii,
-        # radius_rates and coefficients give them
+        # radii (eq. 20) and their rates (eqs. 5, 12), as R2RModel.radii and
+        # radius_rates give them
         k_a = model._a_over_2pi
         r_u, r_r = model._Ru0 - k_a * m.theta_u, model._Rr0 + k_a * m.theta_r
         dr_u, dr_r = -k_a * w_u, k_a * w_r
         c = model.coefficients(r_u, r_r)
+        f_T, g_T, f_u, g_u, f_r, g_r = model.drift_terms(c, T, w_u, w_r)   # eqs. 21-23
         T_ref, dT_ref = self.tension_ref.value_and_slope(t)
         v_ref, dv_ref = self.line_speed_ref.value_and_slope(t)
         use_sign = g.switching == SIGN
@@ -186,7 +187,6 @@ class CascadedSMC:
         W_rd = v_ref / r_r
         dW_rd = dv_ref / r_r - v_ref * dr_r / (r_r * r_r)
         S_r = w_r - W_rd
-        f_r, g_r = c.c9 * T + c.c10 * w_r + c.c11 * w_r * w_r, c.c8      # eq. 23
         sw_r = sign(S_r) if use_sign else saturation(S_r, g.phi_r)
         M_r_raw = (-f_r - d_r + dW_rd - g.k_r1 * sw_r - g.k_r2 * S_r) / g_r
         lim_r = self._lim_r
@@ -194,7 +194,6 @@ class CascadedSMC:
 
         # 2. tension loop -> virtual unwinder speed (eqs. 26, 31-32, 60/70)
         S_T = T - T_ref
-        f_T, g_T = c.c2 * w_r * T + c.c3 * w_r, c.c1                     # eq. 21
         if use_sign:
             sw_T, dsw_T = sign(S_T), 0.0
         else:
@@ -216,7 +215,6 @@ class CascadedSMC:
 
         # 3. unwinder speed loop (eqs. 27, 34-35, 61/71)
         S_u = w_u - W_ud
-        f_u, g_u = c.c5 * T + c.c6 * w_u + c.c7 * w_u * w_u, c.c4        # eq. 22
         sw_u = sign(S_u) if use_sign else saturation(S_u, g.phi_u)
         M_u_raw = (-f_u - d_u + dW_ud - g.k_u1 * sw_u - g.k_u2 * S_u) / g_u
         lim_u = self._lim_u

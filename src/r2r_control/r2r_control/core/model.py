@@ -240,28 +240,23 @@ class R2RModel:
         )
 
     @staticmethod
-    def tension_terms(c: Coefficients, tension: float, omega_u: float,
-                      omega_r: float) -> Tuple[float, float]:
-        """f_T and g_T of eq. 21: dT/dt = f_T + g_T omega_u + d_T."""
-        return c.c2 * omega_r * tension + c.c3 * omega_r, c.c1
+    def drift_terms(c: Coefficients, tension, omega_u, omega_r) -> Tuple[float, ...]:
+        """(f_T, g_T, f_u, g_u, f_r, g_r) of eqs. 21-23:
 
-    @staticmethod
-    def unwinder_terms(c: Coefficients, tension: float, omega_u: float) -> Tuple[float, float]:
-        """f_u and g_u of eq. 22: d omega_u/dt = f_u + g_u M_u + d_u."""
-        return c.c5 * tension + c.c6 * omega_u + c.c7 * omega_u * omega_u, c.c4
+        dT/dt = f_T + g_T omega_u + d_T, d omega_u/dt = f_u + g_u M_u + d_u,
+        d omega_r/dt = f_r + g_r M_r + d_r.
 
-    @staticmethod
-    def rewinder_terms(c: Coefficients, tension: float, omega_r: float) -> Tuple[float, float]:
-        """f_r and g_r of eq. 23: d omega_r/dt = f_r + g_r M_r + d_r."""
-        return c.c9 * tension + c.c10 * omega_r + c.c11 * omega_r * omega_r, c.c8
+        Only +, * on the arguments: floats or numpy arrays give the same bits.
+        """
+        return (c.c2 * omega_r * tension + c.c3 * omega_r, c.c1,
+                c.c5 * tension + c.c6 * omega_u + c.c7 * omega_u * omega_u, c.c4,
+                c.c9 * tension + c.c10 * omega_r + c.c11 * omega_r * omega_r, c.c8)
 
     def rates(self, tension: float, omega_u: float, omega_r: float, theta_u: float,
               theta_r: float, torque_u: float, torque_r: float) -> Tuple[float, float, float]:
         """Disturbance-free dT/dt, d omega_u/dt, d omega_r/dt of eqs. 17-19."""
         c = self.coefficients(*self.radii(theta_u, theta_r))
-        f_T, g_T = self.tension_terms(c, tension, omega_u, omega_r)
-        f_u, g_u = self.unwinder_terms(c, tension, omega_u)
-        f_r, g_r = self.rewinder_terms(c, tension, omega_r)
+        f_T, g_T, f_u, g_u, f_r, g_r = self.drift_terms(c, tension, omega_u, omega_r)
         return f_T + g_T * omega_u, f_u + g_u * torque_u, f_r + g_r * torque_r
 
     def equilibrium_speeds(self, tension: float, line_speed: float, theta_u: float = 0.0,
@@ -276,6 +271,5 @@ class R2RModel:
                             theta_u: float = 0.0, theta_r: float = 0.0) -> Tuple[float, float]:
         """Torques that hold both roll speeds constant (eqs. 18-19 with zero rates)."""
         c = self.coefficients(*self.radii(theta_u, theta_r))
-        f_u, g_u = self.unwinder_terms(c, tension, omega_u)
-        f_r, g_r = self.rewinder_terms(c, tension, omega_r)
+        _, _, f_u, g_u, f_r, g_r = self.drift_terms(c, tension, omega_u, omega_r)
         return -f_u / g_u, -f_r / g_r

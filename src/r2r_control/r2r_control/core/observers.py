@@ -137,14 +137,11 @@ class HighGainObserver:
         self._d = ZERO_ESTIMATE
 
     def _model_terms(self, m: Measurement):
-        """(F_T, f_u, g_u, f_r, g_r) at a sample; F_T = f_T + g_T omega_u (eqs. 21-23,
-        written out as R2RModel's tension/unwinder/rewinder_terms compute them)."""
+        """(F_T, f_u, g_u, f_r, g_r) at a sample; F_T = f_T + g_T omega_u (eqs. 21-23)."""
         model = self.model
         c = model.coefficients(*model.radii(m.theta_u, m.theta_r))
-        T, w_u, w_r = m.tension, m.omega_u, m.omega_r
-        return ((c.c2 * w_r * T + c.c3 * w_r) + c.c1 * w_u,
-                c.c5 * T + c.c6 * w_u + c.c7 * w_u * w_u, c.c4,
-                c.c9 * T + c.c10 * w_r + c.c11 * w_r * w_r, c.c8)
+        f_T, g_T, f_u, g_u, f_r, g_r = model.drift_terms(c, m.tension, m.omega_u, m.omega_r)
+        return f_T + g_T * m.omega_u, f_u, g_u, f_r, g_r
 
     def update(self, m: Measurement, surfaces: Optional[Surfaces] = None) -> DisturbanceEstimate:
         x_T, x_u, x_r = m.tension, m.omega_u, m.omega_r
@@ -254,7 +251,6 @@ class FuzzyObserver:
             frozen = (surfaces.saturated_u, surfaces.saturated_u, surfaces.saturated_r)
         h = self.period
         leak = h * self.leakage
-        exp = math.exp
         out = []
         for i in range(3):
             si = s[i]
@@ -262,15 +258,7 @@ class FuzzyObserver:
                 si, frozen_i = 0.0, True     # never let a NaN into the weights
             else:
                 frozen_i = frozen[i]
-            k = self._inv_width2[i]
-            # Lambda(S) (eqs. 74-76), as _lambda computes it
-            z = [exp(-(si - c) * (si - c) * k) for c in self._centre_list[i]]
-            total = sum(z)
-            if total > 1e-300:
-                inv = 1.0 / total
-                lam = [zi * inv for zi in z]
-            else:
-                lam = self._lambda(i, si)
+            lam = self._lambda(i, si)
             w = self._w[i]
             if not frozen_i:
                 gain = h * self.sigmas[i] * si

@@ -429,18 +429,16 @@ class Plant:
         slack and falling further or broken."""
         taut = (z > 0.0) & (broken == 0.0)
         tension = where(taut, z, 0.0)
-        r_u = self._Ru0 - self._a_over_2pi * th_u
-        r_r = self._Rr0 + self._a_over_2pi * th_r
+        r_u, r_r = self.model.radii(th_u, th_r)
         c = self.model.coefficients_of(r_u, r_r)
-        n = nominal_coefficients(r_u, r_r)
         dz = c.c1 * w_u + c.c2 * w_r * tension + c.c3 * w_r + e_T
         dT = where(((z <= 0.0) & (dz < 0.0)) | (broken != 0.0), 0.0, dz)
         dw_u = c.c4 * m_u + c.c5 * tension + c.c6 * w_u + c.c7 * w_u * w_u + e_u
         dw_r = c.c8 * m_r + c.c9 * tension + c.c10 * w_r + c.c11 * w_r * w_r + e_r
-        # the nominal rates as R2RModel.rates computes them (f + g u)
-        n_T = (n.c2 * w_r * tension + n.c3 * w_r) + n.c1 * w_u
-        n_u = (n.c5 * tension + n.c6 * w_u + n.c7 * w_u * w_u) + n.c4 * m_u
-        n_r = (n.c9 * tension + n.c10 * w_r + n.c11 * w_r * w_r) + n.c8 * m_r
+        # the nominal rates f + g u, as R2RModel.rates computes them
+        f_T, g_T, f_u, g_u, f_r, g_r = self.nominal_model.drift_terms(
+            nominal_coefficients(r_u, r_r), tension, w_u, w_r)
+        n_T, n_u, n_r = f_T + g_T * w_u, f_u + g_u * m_u, f_r + g_r * m_r
         slack = where(z < 0.0, -z * self._L / self._es, 0.0)
         return (t, tension, w_u, w_r, r_u, r_r, c.J_u, c.J_r, dT - n_T, dw_u - n_u,
                 dw_r - n_r, e_T, e_u, e_r, slack, broken)
