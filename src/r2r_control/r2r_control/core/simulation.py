@@ -85,17 +85,13 @@ _CHUNK = 4096
 
 
 class _Rows:
-    """Rows of ``width`` floats: appended to a list, packed into arrays every _CHUNK."""
+    """Rows of ``width`` floats: appended to ``rows``, moved into arrays by :meth:`pack`
+    (``simulate`` packs every _CHUNK samples)."""
 
     def __init__(self, width: int):
         self.width = width
         self.rows: list = []
         self.chunks: list = []
-
-    def append(self, row) -> None:
-        self.rows.append(row)
-        if len(self.rows) >= _CHUNK:
-            self.pack()
 
     def pack(self) -> None:
         """Move the rows into an array (the list object stays, so a bound

@@ -75,8 +75,6 @@ class TopicCodec:
     """
 
     def __init__(self, names: Sequence[str], sizes: Tuple[int, int, int]):
-        self.names = tuple(names)
-        self.sizes = sizes
         template = serialize_message(make_joint_state(
             0, names, *([0.0] * n for n in sizes)))
         codec = JointStateCodec(template, joint_state_layout(template))
