@@ -172,11 +172,8 @@ class CascadedSMC:
         g = self.gains
         model = self.model
         t, T, w_u, w_r = m.t, m.tension, m.omega_u, m.omega_r
-        # radii (eq. 20) and their rates (eqs. 5, 12), as R2RModel.radii and
-        # radius_rates give them
-        k_a = model._a_over_2pi
-        r_u, r_r = model._Ru0 - k_a * m.theta_u, model._Rr0 + k_a * m.theta_r
-        dr_u, dr_r = -k_a * w_u, k_a * w_r
+        r_u, r_r = model.radii(m.theta_u, m.theta_r)          # eq. 20
+        dr_u, dr_r = model.radius_rates(w_u, w_r)              # eqs. 5, 12
         c = model.coefficients(r_u, r_r)
         f_T, g_T, f_u, g_u, f_r, g_r = model.drift_terms(c, T, w_u, w_r)   # eqs. 21-23
         T_ref, dT_ref = self.tension_ref.value_and_slope(t)
