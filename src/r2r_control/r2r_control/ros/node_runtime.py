@@ -12,8 +12,9 @@
 
 Exit status of :func:`run_node`:
 
-* 0 -- SIGINT / SIGTERM (rclpy's signal handlers shut the context down; the executor
-  returns or raises ``ExternalShutdownException``), or ``node.request_shutdown(0)``;
+* 0 -- SIGINT / SIGTERM (noted by this module's handlers, never by rclpy's: the node's
+  :meth:`StackNode.on_interrupt` ends its run in order -- the plant publishes its final
+  status -- while the context is still valid), or ``node.request_shutdown(0)``;
 * 2 -- invalid parameters at start (:class:`ParameterError` from the node's constructor,
   or an rcl argument/params-file error raised by ``rclpy.init``), message logged at FATAL;
 * 1 -- any other exception (traceback logged);
@@ -23,11 +24,18 @@ Exit status of :func:`run_node`:
 from __future__ import annotations
 
 import array
+import collections
+import json
+import os
 import signal
+import socket
+import struct
+import sys
+import threading
 import time
 import traceback
 import warnings
-from typing import Any, Callable, Dict, Iterable, Mapping, Optional, Sequence, Union
+from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Union
 
 import rclpy
 import rclpy.logging
@@ -38,9 +46,12 @@ from rclpy.node import Node
 from rclpy.duration import Duration
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
                        ReliabilityPolicy)
+from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 
+from r2r_control import topics
 from r2r_control.core.parameters import ParameterError
 from r2r_control.ros.param_table import report_parameter_error
 
@@ -56,25 +67,117 @@ __all__ = [
 ]
 
 EVENTS_EXECUTOR_AVAILABLE = _EventsExecutor is not None
-_SPIN_SLICE = 1.0  # s, see run_node
+#: s: run_node spins in slices this long and looks at the signals noted in between (a
+#: Python signal handler runs only when the main thread is back in Python).
+_SPIN_SLICE = 0.1
+_DEFAULT_TEARDOWN = 3.0   # s, when the node has no loop.teardown_timeout
+_HARD_DEADLINE = 8.0      # s after the first signal when nothing else bounds the exit
 
-#: Set by :func:`_note_sigint`: a SIGINT arrived while this process ran a node.
+#: Signals noted by :func:`_note_signal` (numbers, in order of arrival).
+_signals_received: list = []
 _sigint_received = False
 
 
-def _note_sigint(signum, frame) -> None:
-    """Python-level SIGINT handler of the nodes: note the signal, raise nothing.
+def _note_signal(signum, frame) -> None:
+    """Python-level SIGINT/SIGTERM handler of the nodes: note the signal, raise nothing.
 
-    Installed *before* ``rclpy.init()``, so rclpy's own C handler (installed by init)
-    chains to it: rclpy shuts the context down and wakes the executor, which ends the
-    spin with ``ExternalShutdownException`` at once.  Python's default handler would
-    instead raise ``KeyboardInterrupt`` at an arbitrary bytecode -- in the recorder that
-    can be in the middle of an MCAP chunk write, and the bag closed afterwards was
-    unreadable ("Truncated record"); in EventsExecutor it can be while rclpy logs a
-    callback error, which made a ``python -m`` process kill itself with SIGINT at exit.
+    rclpy's own handlers are not installed (``SignalHandlerOptions.NO``): they shut the
+    context down at once, so a callback running at that moment failed ("publisher's
+    context is invalid", FATAL lines under ``ros2 launch``) and the plant could not
+    publish its final status.  Instead :func:`run_node` hands the signal to
+    :meth:`StackNode.on_interrupt` between two spin slices.  Python's default SIGINT
+    handler would raise ``KeyboardInterrupt`` at an arbitrary bytecode -- in the
+    recorder that could be in the middle of an MCAP chunk write (an unreadable bag).
     """
     global _sigint_received
-    _sigint_received = True
+    _signals_received.append(signum)
+    if signum == signal.SIGINT:
+        _sigint_received = True
+
+
+def _exit_now(status: int, why: str) -> None:
+    """Leave the process at once (the teardown deadline): flush what can be, then _exit."""
+    try:
+        sys.stderr.write(f"[r2r_control] {why}: exiting with status {status}\n")
+        sys.stderr.flush()
+        sys.stdout.flush()
+    finally:
+        os._exit(int(status))
+
+
+class ExitDeadline:
+    """A daemon thread that ends the process with ``os._exit`` when a deadline passes.
+
+    ``arm(seconds, status, why)`` sets (or brings forward) the deadline; the thread
+    needs no help from the main thread, so a teardown hung in native code (an executor
+    or DDS shutdown that never returns) still ends within the bound.  A signal arriving
+    while the main thread is stuck (Python handlers would never run) reaches the thread
+    through ``signal.set_wakeup_fd`` and arms the deadline too.
+    """
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._deadline: Optional[float] = None
+        self._status = 0
+        self._why = ""
+        self._thread = threading.Thread(target=self._run, name="r2r-exit-deadline",
+                                        daemon=True)
+        self._thread.start()
+        self._wake_r: Optional[socket.socket] = None
+        try:
+            self._wake_r, wake_w = socket.socketpair()
+            wake_w.setblocking(False)
+            self._wake_w = wake_w            # kept alive with this object
+            signal.set_wakeup_fd(wake_w.fileno(), warn_on_full_buffer=False)
+            threading.Thread(target=self._watch_signals, name="r2r-signal-watch",
+                             daemon=True).start()
+        except (ValueError, OSError):  # pragma: no cover - not the main thread
+            self._wake_r = None
+
+    def arm(self, seconds: float, status: int, why: str) -> None:
+        with self._cond:
+            at = time.monotonic() + max(0.0, float(seconds))
+            if self._deadline is None or at < self._deadline:
+                self._deadline, self._status, self._why = at, int(status), why
+                self._cond.notify()
+
+    def _run(self) -> None:
+        with self._cond:
+            while True:
+                if self._deadline is None:
+                    self._cond.wait()
+                    continue
+                left = self._deadline - time.monotonic()
+                if left <= 0:
+                    break
+                self._cond.wait(left)
+        _exit_now(self._status, self._why)
+
+    def _watch_signals(self) -> None:
+        while True:
+            try:
+                data = self._wake_r.recv(64)
+            except OSError:  # pragma: no cover
+                return
+            if not data:
+                return
+            for signum in data:
+                if signum in (signal.SIGINT, signal.SIGTERM):
+                    # run_node normally exits long before this; it is the bound for a
+                    # main thread that never comes back to Python
+                    self.arm(_HARD_DEADLINE, 0, f"signal {signum} and no orderly exit "
+                             f"within {_HARD_DEADLINE:g} s")
+
+
+_deadline: Optional[ExitDeadline] = None
+
+
+def exit_deadline() -> ExitDeadline:
+    """The process's :class:`ExitDeadline` (created on first use)."""
+    global _deadline
+    if _deadline is None:
+        _deadline = ExitDeadline()
+    return _deadline
 
 # ----------------------------------------------------------------------------------------
 # QoS
@@ -131,6 +234,20 @@ QOS_STATUS = _alive_latched(1.0)
 #: 1 s, so it matches) and hence gets liveliness events.
 QOS_STATUS_WATCH = _alive_latched(2.0)
 
+#: ``/r2r/recorder/status``: latched, one sample per recorder kept for late joiners.
+QOS_RECORDER_STATUS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                                 history=HistoryPolicy.KEEP_LAST, depth=10)
+
+#: ``/r2r/command`` publishers: QOS_PUBLISH with AUTOMATIC liveliness and a 1 s lease, so
+#: that a lockstep plant learns that its controller died (``plant.peer_timeout``).
+#: Subscribers that ask for no lease match it as before.
+QOS_COMMAND = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE,
+                         history=HistoryPolicy.KEEP_LAST, depth=10000,
+                         liveliness=LivelinessPolicy.AUTOMATIC,
+                         liveliness_lease_duration=Duration(seconds=1.0))
+
 
 # ----------------------------------------------------------------------------------------
 # Nodes and executors
@@ -162,6 +279,79 @@ def set_realtime_priority(priority: int) -> str:
     return f"SCHED_FIFO {int(priority)}"
 
 
+_STAMP = struct.Struct("<iI")   # header.stamp after the 4-byte CDR encapsulation header
+
+#: Repaired samples: reliable, volatile, deep (a repair can be thousands of samples).
+QOS_REPAIR = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE,
+                        history=HistoryPolicy.KEEP_LAST, depth=100000)
+#: Repair requests and answers, small and rare.
+QOS_REPAIR_CONTROL = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                                durability=DurabilityPolicy.VOLATILE,
+                                history=HistoryPolicy.KEEP_LAST, depth=1000)
+
+
+class HistoryPublisher:
+    """Publisher of a recorded signal topic that keeps its last ``depth`` messages.
+
+    ``publish(raw)`` publishes the serialized message and files it by its stamp; a
+    sample re-published with the same stamp keeps one entry.  :meth:`repair` re-sends
+    stored samples on ``topics.repair_topic(topic)`` when the recorder asks for samples
+    DDS did not deliver to it (see :mod:`r2r_control.topics`).  Every other attribute is
+    the wrapped rclpy publisher's.
+    """
+
+    def __init__(self, node: Node, msg_type, topic: str, qos: QoSProfile, depth: int):
+        self.topic = topic
+        self.publisher = node.create_publisher(msg_type, topic, qos)
+        self._publish = self.publisher.publish
+        self._repair_pub = node.create_publisher(msg_type, topics.repair_topic(topic),
+                                                 QOS_REPAIR)
+        self._by_stamp: Dict[int, bytes] = {}
+        self._order: collections.deque = collections.deque()
+        self._depth = int(depth)
+
+    def publish(self, raw: bytes) -> None:
+        self._publish(raw)
+        sec, nsec = _STAMP.unpack_from(raw, 4)
+        stamp = sec * 1_000_000_000 + nsec
+        by_stamp = self._by_stamp
+        if stamp not in by_stamp:
+            self._order.append(stamp)
+            if len(self._order) > self._depth:
+                by_stamp.pop(self._order.popleft(), None)
+        by_stamp[stamp] = raw
+
+    def repair(self, ranges: Sequence[Sequence[int]], period_ns: int
+               ) -> Tuple[int, List[List[int]], List[List[int]]]:
+        """Re-send the samples of the inclusive index ranges ``ranges`` (sample k is
+        stamped ``k * period_ns``).
+
+        Returns (number sent, ranges never published, ranges published but already
+        dropped from the history: older than its ``depth`` samples)."""
+        sent, never, evicted = 0, [], []
+        oldest = self._order[0] if self._order else None
+        for first, last in ranges:
+            for k in range(int(first), int(last) + 1):
+                stamp = k * period_ns
+                raw = self._by_stamp.get(stamp)
+                if raw is not None:
+                    self._repair_pub.publish(raw)
+                    sent += 1
+                    continue
+                lost = (oldest is not None and stamp < oldest
+                        and len(self._order) >= self._depth)
+                out = evicted if lost else never
+                if out and out[-1][1] == k - 1:
+                    out[-1][1] = k
+                else:
+                    out.append([k, k])
+        return sent, never, evicted
+
+    def __getattr__(self, name: str):
+        return getattr(self.publisher, name)
+
+
 class StackNode(Node):
     """``rclpy.node.Node`` that can end its own run: ``self.request_shutdown(status)``.
 
@@ -180,6 +370,69 @@ class StackNode(Node):
 
     #: What :func:`run_node` applied for ``loop.realtime_priority`` (``""``: nothing asked).
     scheduling = ""
+
+    def create_signal_publisher(self, msg_type, topic: str, qos: QoSProfile
+                                ) -> HistoryPublisher:
+        """A :class:`HistoryPublisher` of ``topic``; the node then answers the
+        recorder's repair requests for it and, at the end of the run, lingers until every
+        recorder has said its bag is complete (bounded by ``loop.linger_timeout``)."""
+        params = getattr(self, "params", {}) or {}
+        pub = HistoryPublisher(self, msg_type, topic, qos,
+                               int(params.get("loop.history_depth", 60000)))
+        history = self.__dict__.setdefault("_r2r_history", {})
+        if not history:
+            self._r2r_recorders: Dict[str, str] = {}
+            self.create_subscription(String, topics.REPAIR_REQUEST, self._on_repair_request,
+                                     QOS_REPAIR_CONTROL)
+            self._r2r_repair_done = self.create_publisher(String, topics.REPAIR_DONE,
+                                                          QOS_REPAIR_CONTROL)
+            self.create_subscription(String, topics.RECORDER_STATUS, self._on_recorder_status,
+                                     QOS_RECORDER_STATUS)
+        history[topic] = pub
+        return pub
+
+    def _on_repair_request(self, msg: String) -> None:
+        try:
+            req = json.loads(msg.data)
+            pub = self.__dict__["_r2r_history"].get(req["topic"])
+            if pub is None:
+                return
+            ranges = [(int(a), int(b)) for a, b in req["ranges"]]
+            period_ns = int(req["period_ns"])
+        except (ValueError, KeyError, TypeError) as exc:
+            self.get_logger().warn(f"ignored a malformed repair request: {exc}",
+                                   throttle_duration_sec=5.0)
+            return
+        sent, never, evicted = pub.repair(ranges, period_ns)
+        self.get_logger().info(
+            f"repair of {pub.topic} for {req.get('id', '?')}: re-sent {sent} sample(s); "
+            f"{sum(b - a + 1 for a, b in never)} never published, "
+            f"{sum(b - a + 1 for a, b in evicted)} older than loop.history_depth")
+        self._r2r_repair_done.publish(String(data=json.dumps(
+            {"id": req.get("id"), "topic": pub.topic, "node": self.get_fully_qualified_name(),
+             "sent": sent, "unavailable": never, "evicted": evicted})))
+
+    def _on_recorder_status(self, msg: String) -> None:
+        try:
+            status = json.loads(msg.data)
+            self._r2r_recorders[str(status["node"])] = str(status["state"])
+        except (ValueError, KeyError, TypeError):
+            return
+
+    def _recorder_still_recording(self) -> bool:
+        """A recorder said it is ready and has not yet said its bag is complete, and a
+        recorder is still in the graph."""
+        recorders = self.__dict__.get("_r2r_recorders") or {}
+        return (any(state == "ready" for state in recorders.values())
+                and self.count_publishers(topics.RECORDER_STATUS) > 0)
+
+    def on_interrupt(self, signum: int) -> None:
+        """SIGINT/SIGTERM (from :func:`run_node`, outside any callback): end in order,
+        once the readers have what this node published (at most 2 s)."""
+        params = getattr(self, "params", {}) or {}
+        linger = min(2.0, float(params.get("loop.linger_timeout", 2.0)))
+        self.shutdown_when_delivered(0, f"interrupted ({signal.Signals(signum).name})",
+                                     max_wait=linger, min_wait=0.0)
 
     @property
     def shutdown_future(self) -> Future:
@@ -213,13 +466,18 @@ class StackNode(Node):
         start = time.monotonic()
         state = {"timer": None}
         now_only = Duration(seconds=0)
+        params = getattr(self, "params", {}) or {}
+        teardown = float(params.get("loop.teardown_timeout", _DEFAULT_TEARDOWN))
+        exit_deadline().arm(max_wait + teardown + 1.0, status,
+                            f"{self.get_name()}: no exit within loop.linger_timeout + "
+                            "loop.teardown_timeout of the end of its run")
 
         def check() -> None:
             waited = time.monotonic() - start
             if waited < min_wait:
                 return
-            delivered = True
-            for pub in list(self.publishers):
+            delivered = not self._recorder_still_recording()
+            for pub in list(self.publishers) if delivered else ():
                 try:
                     if not pub.wait_for_all_acked(now_only):
                         delivered = False
@@ -230,7 +488,8 @@ class StackNode(Node):
                 state["timer"].cancel()
                 if not delivered:
                     self.get_logger().warn(
-                        f"a reader has not acknowledged every message after {waited:.1f} s "
+                        f"a reader has not acknowledged every message (or a recorder has not "
+                        f"said its bag is complete) after {waited:.1f} s "
                         "(loop.linger_timeout): exiting anyway")
                 self.request_shutdown(status, reason)
 
@@ -310,6 +569,29 @@ def _shutdown_race(exc: BaseException, node) -> bool:
     return False
 
 
+def _deliver_signals(node, fut: Future, handled: int) -> int:
+    """Hand the signals noted since ``handled`` to the node (between two spin slices,
+    so outside any callback): the first one to :meth:`StackNode.on_interrupt`, which
+    ends the run in order; any further one ends the spin at once."""
+    for signum in _signals_received[handled:]:
+        first = handled == 0
+        handled += 1
+        on_interrupt = getattr(node, "on_interrupt", None)
+        if first and on_interrupt is not None:
+            try:
+                node.get_logger().info(f"{signal.Signals(signum).name}: stopping in order")
+            except Exception:  # noqa: BLE001 - logging must not stop the stop
+                pass
+            on_interrupt(signum)
+            exit_deadline().arm(_HARD_DEADLINE, 0, f"{signal.Signals(signum).name}: no "
+                                f"orderly exit within {_HARD_DEADLINE:g} s")
+        elif isinstance(node, StackNode):
+            node.request_shutdown(0, f"{signal.Signals(signum).name} again: stopping now")
+        elif not fut.done():
+            fut.set_result(0)
+    return handled
+
+
 def run_node(node_class: Callable[..., Node], args: Optional[Sequence[str]] = None, *,
              executor: ExecutorChoice = "events",
              node_kwargs: Optional[Mapping[str, Any]] = None) -> int:
@@ -321,11 +603,13 @@ def run_node(node_class: Callable[..., Node], args: Optional[Sequence[str]] = No
     """
     log = rclpy.logging.get_logger(_logger_name(node_class))
     try:
-        signal.signal(signal.SIGINT, _note_sigint)   # before init: see _note_sigint
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, _note_signal)     # see _note_signal
     except ValueError:  # pragma: no cover - not the main thread (e.g. a test harness)
         pass
+    exit_deadline()   # its signal watch must be set up from the main thread
     try:
-        rclpy.init(args=args)
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except (_rclpy.RCLError, _rclpy.UnknownROSArgsError, ValueError) as exc:
         # e.g. an unparsable --params-file, a mixed-type YAML sequence, a bad --ros-args.
         report_parameter_error(exc, _logger_name(node_class))
@@ -357,8 +641,11 @@ def run_node(node_class: Callable[..., Node], args: Optional[Sequence[str]] = No
         # Spin in finite slices on purpose: rclpy 7.1.6's EventsExecutor busy-loops at
         # 100 % CPU without running any callback (and ignores SIGINT/SIGTERM) in spin()
         # and in spin_until_future_complete(fut) without a timeout.
+        handled = 0
         while not fut.done() and node.context.ok():
             ex.spin_until_future_complete(fut, timeout_sec=_SPIN_SLICE)
+            if len(_signals_received) > handled:
+                handled = _deliver_signals(node, fut, handled)
         if requested and fut.done():
             status = int(fut.result())
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -400,6 +687,10 @@ def run_node(node_class: Callable[..., Node], args: Optional[Sequence[str]] = No
                 continue
             except ValueError:  # pragma: no cover - not the main thread
                 break
+        teardown = float((getattr(node, "params", None) or {}).get(
+            "loop.teardown_timeout", _DEFAULT_TEARDOWN))
+        exit_deadline().arm(teardown, status, f"{_logger_name(node_class)}: teardown took "
+                            f"longer than loop.teardown_timeout = {teardown:g} s")
         if ex is not None:
             try:
                 ex.shutdown()

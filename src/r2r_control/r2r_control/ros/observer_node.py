@@ -51,7 +51,7 @@ class ObserverNode(StackNode):
         self.lim_u = self.params["unwinder.torque_limit"]
         self.lim_r = self.params["rewinder.torque_limit"]
 
-        self.pub_est = self.create_publisher(JointState, topics.ESTIMATE, QOS_PUBLISH)
+        self.pub_est = self.create_signal_publisher(JointState, topics.ESTIMATE, QOS_PUBLISH)
         needed = []
         if self.kind == "fuzzy":
             needed.append(self.create_subscription(JointState, topics.INTERNALS,

@@ -10,6 +10,20 @@ Real time (``loop.mode: realtime``): a wall-clock timer at ``loop.rate_hz`` adva
 the plant with the latest command; a command older than ``plant.command_timeout`` is
 stale and the drives get zero torque.
 
+Start: the first sample goes out once ``plant.wait_for_subscribers`` loop nodes (observer
+and controller) and, with ``plant.wait_for_recorder`` (default), every recorder that
+announced itself ready on ``/r2r/recorder/status`` hear ``/r2r/measurement``: nothing
+of the run is missed, whatever order the nodes start in.
+
+End (``/r2r/status``, latched; exit status):
+
+* ``finished`` after ``loop.duration`` (0);
+* ``ended`` with a reason: the unwinder reached its core, or, in lockstep, the
+  controller is gone -- no command for ``plant.peer_timeout`` s of the plant's own
+  running time and the ``/r2r/command`` publisher lost its DDS liveliness or left the
+  graph -- or no command came for ``plant.command_wait_timeout`` s (3);
+* ``ended``, reason ``interrupted``: SIGINT/SIGTERM (0).
+
 Run: ``ros2 run r2r_control plant --ros-args --params-file config/paper_scenario.yaml``
 """
 
@@ -22,6 +36,7 @@ import time
 from typing import Any, Dict, List, Optional
 
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -33,8 +48,7 @@ from r2r_control.core.signals import Sinusoid
 from r2r_control.ros.messages import (BadMessage, Diagnostics, command_from_msg,
                                       measurement_bytes, truth_bytes)
 from r2r_control.ros.node_runtime import (QOS_CONTROL, QOS_PUBLISH, QOS_STATUS, StackNode,
-                                          ns_to_stamp,
-                                          run_node)
+                                          ns_to_stamp, run_node)
 from r2r_control.ros.param_table import ParameterGuard, declare_table
 
 
@@ -64,13 +78,16 @@ class PlantNode(StackNode):
         self.period = self.plant.config.period
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
 
-        self.pub_meas = self.create_publisher(JointState, topics.MEASUREMENT, QOS_PUBLISH)
-        self.pub_truth = self.create_publisher(JointState, topics.TRUTH, QOS_PUBLISH)
+        self.pub_meas = self.create_signal_publisher(JointState, topics.MEASUREMENT,
+                                                     QOS_PUBLISH)
+        self.pub_truth = self.create_signal_publisher(JointState, topics.TRUTH, QOS_PUBLISH)
         self.pub_status = self.create_publisher(String, topics.STATUS, QOS_STATUS)
         self.pub_clock = (self.create_publisher(ClockMsg, topics.CLOCK, QOS_PUBLISH)
                           if self.mode == "lockstep" else None)
+        self._commanders_alive: Optional[int] = None   # DDS liveliness of /r2r/command
         self.create_subscription(JointState, topics.COMMAND, self._on_command, QOS_CONTROL,
-                                 raw=True)
+                                 raw=True, event_callbacks=SubscriptionEventCallbacks(
+                                     liveliness=self._on_commander_liveliness))
 
         self.diag = Diagnostics(self, "plant")
         self._drop_rng = random.Random(p["plant.noise.seed"] + 1)
@@ -83,15 +100,21 @@ class PlantNode(StackNode):
         self._latencies: List[float] = []
         self._progress_wall = 0.0
         self._start_wall = 0.0
+        self._first_sample_wall: Optional[float] = None
         self._end_reason: Optional[str] = None
+        self._command_quiet = 0.0           # s of own running time without a command
+        self._peer_tick: Optional[float] = None
+        self._waiting_logged = time.monotonic() - 8.0   # first word after 2 s
         self._publish_status()
         self.get_logger().info(
             f"plant ready: {self.mode} at {p['loop.rate_hz']:g} Hz for {p['loop.duration']:g} s "
-            f"({self.n_steps} steps); waiting for {p['plant.wait_for_subscribers']} "
-            f"subscriber(s) of {topics.MEASUREMENT}")
+            f"({self.n_steps} steps); waiting for {p['plant.wait_for_subscribers']} loop "
+            f"node(s)" + (" and the recorder(s)" if p["plant.wait_for_recorder"] else "")
+            + f" to hear {topics.MEASUREMENT}")
         self._start_timer = self.create_timer(0.02, self._try_start, clock=self.steady)
         self._watch_timer = None
         self._tick_timer = None
+        self._peer_timer = None
 
     # counters (kept in the diagnostics message)
     @property
@@ -114,8 +137,22 @@ class PlantNode(StackNode):
                 self.plant.set_disturbance(attr, Sinusoid.from_flat(self.params, ch))
 
     # -- start ------------------------------------------------------------------------------
+    def _ready_recorders(self) -> int:
+        """Recorders that said on /r2r/recorder/status that they hear /r2r/measurement."""
+        return sum(1 for state in self._r2r_recorders.values() if state == "ready")
+
     def _try_start(self) -> None:
-        need = self.params["plant.wait_for_subscribers"]
+        recorders = self._ready_recorders()
+        need = self.params["plant.wait_for_subscribers"] + recorders
+        if self.params["plant.wait_for_recorder"] and recorders == 0:
+            now = time.monotonic()
+            if (now - self._waiting_logged >= 10.0
+                    and self.pub_meas.get_subscription_count() >= need):
+                self._waiting_logged = now
+                self.get_logger().info(
+                        "waiting for a recorder (plant.wait_for_recorder is true; set it "
+                        "false to run without a bag)")
+            return
         if self.pub_meas.get_subscription_count() < need:
             return
         commanders = self.count_publishers(topics.COMMAND)
@@ -134,6 +171,8 @@ class PlantNode(StackNode):
         self._publish_status()
         self._watch_timer = self.create_timer(self.params["plant.resend_period"],
                                               self._watchdog, clock=self.steady)
+        if self.mode == "lockstep":
+            self._peer_timer = self.create_timer(0.25, self._watch_peer, clock=self.steady)
         # real time: the clock starts with the first command (for sample 0), so that a slow
         # start-up does not leave the drives at zero torque for the first samples
 
@@ -161,11 +200,17 @@ class PlantNode(StackNode):
             self.pub_clock.publish(ClockMsg(clock=ns_to_stamp(stamp)))
         self._published_wall = time.perf_counter()
         self._progress_wall = self._published_wall
+        if self._first_sample_wall is None:
+            self._first_sample_wall = self._published_wall
 
     def _publish_status(self) -> None:
         k = self.plant.step_index
-        status = {"state": self.state, "step": k, "t": self.plant.t, "samples": k + 1,
+        loop_wall = (0.0 if self._first_sample_wall is None
+                     else time.perf_counter() - self._first_sample_wall)
+        status = {"state": self.state, "step": k, "t": self.plant.t,
+                  "samples": k + 1 if self._first_sample_wall is not None else 0,
                   "reason": self._end_reason or "", "mode": self.mode,
+                  "loop_wall_s": loop_wall,
                   "web": self.plant.web_state,
                   "events": [text for _t, text in self.plant.events],
                   **{label: int(v) for label, v in self.diag.counters.items()}}
@@ -185,7 +230,11 @@ class PlantNode(StackNode):
                 "latency_p99_ms": 1e3 * percentile(self._latencies, 99)}
 
     # -- commands ------------------------------------------------------------------------------
+    def _on_commander_liveliness(self, event) -> None:
+        self._commanders_alive = event.alive_count
+
     def _on_command(self, msg: bytes) -> None:
+        self._command_quiet = 0.0       # a controller is there (whatever it sent)
         try:
             stamp, m_u, m_r = command_from_msg(msg)
         except BadMessage as exc:
@@ -251,18 +300,44 @@ class PlantNode(StackNode):
                                    throttle_duration_sec=5.0)
             self._publish_sample()
 
+    def _watch_peer(self) -> None:
+        """Lockstep: end the run when the controller is gone (see the module doc).  Only
+        the plant's own running time counts: a tick that comes late (this process was
+        stopped or starved) adds at most one tick period."""
+        now = time.monotonic()
+        last, self._peer_tick = self._peer_tick, now
+        if self.state != "running" or last is None:
+            return
+        self._command_quiet += min(now - last, 0.5)
+        quiet = self._command_quiet
+        p = self.params
+        gone = (self._commanders_alive == 0 or self.count_publishers(topics.COMMAND) == 0)
+        if quiet >= p["plant.peer_timeout"] and gone:
+            self._finish("ended", f"no controller: no command for {quiet:.1f} s and "
+                         f"{topics.COMMAND} has no live publisher (plant.peer_timeout)")
+        elif quiet >= p["plant.command_wait_timeout"]:
+            self._finish("ended", f"no command for sample {self.plant.step_index} within "
+                         f"{quiet:.1f} s (plant.command_wait_timeout)")
+
+    def on_interrupt(self, signum: int) -> None:
+        """SIGINT/SIGTERM: the run ends here, reason ``interrupted``, in the status."""
+        self._finish("ended", "interrupted", linger=min(2.0, self.params["loop.linger_timeout"]))
+
     # -- end ------------------------------------------------------------------------------------
-    def _finish(self, state: str, reason: Optional[str]) -> None:
+    def _finish(self, state: str, reason: Optional[str],
+                linger: Optional[float] = None) -> None:
         if self.state in ("finished", "ended"):
             return
         self.state = state
         self._end_reason = reason
-        for timer in (self._watch_timer, self._tick_timer):
+        for timer in (self._start_timer, self._watch_timer, self._tick_timer,
+                      self._peer_timer):
             if timer is not None:
                 timer.cancel()
         self.diag.publish_if_changed(self.plant.t_ns, force=True)
         self._publish_status()
-        log = self.get_logger().info if state == "finished" else self.get_logger().error
+        log = (self.get_logger().info if state == "finished" or reason == "interrupted"
+               else self.get_logger().error)
         text = (f"run {state} after {self.plant.step_index} steps (t = {self.plant.t:.6g} s)"
                 + (f": {reason}" if reason else ""))
         if self.mode == "realtime":
@@ -271,8 +346,13 @@ class PlantNode(StackNode):
                      f"{100 * r['late_fraction']:.2f} %, latency p50 {r['latency_p50_ms']:.3f} ms"
                      f" p99 {r['latency_p99_ms']:.3f} ms")
         log(text)
-        # exit once the recorder has every message (the writer history goes with us)
-        self.shutdown_when_delivered(0, max_wait=self.params["loop.linger_timeout"])
+        # exit once the recorder has every message (the writer history goes with us);
+        # a run cut short for any reason but an interrupt exits 3
+        early = state == "ended" and reason != "interrupted"
+        self.shutdown_when_delivered(
+            3 if early else 0, f"run ended: {reason}" if early else "",
+            max_wait=self.params["loop.linger_timeout"] if linger is None else linger,
+            min_wait=0.0 if reason == "interrupted" else 0.2)
 
 
 def main(args=None) -> int:

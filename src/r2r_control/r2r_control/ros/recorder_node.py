@@ -10,9 +10,30 @@ Log times are the sample stamps (``header.stamp``) of the signal topics, so a re
 keeps the run's timing; other topics get the latest sample stamp seen.  A sample the
 plant re-sends (same stamp) is recorded once.
 
-The bag is finished when the plant reports the end of the run (after the last
-samples arrived, at most ``recorder.finish_timeout`` s later), on SIGINT/SIGTERM, or
-when the node is destroyed.
+Completeness does not rest on DDS alone.  The recorder knows every sample it holds
+(:class:`~r2r_control.ros.recorder_coverage.Coverage`, by stamp); samples missing
+below the newest by more than a second, and at the end every sample of the run still
+missing, are asked of their producers (``/r2r/repair/request``), which keep the last
+``loop.history_depth`` samples of each topic and re-send them (see
+:class:`~r2r_control.ros.node_runtime.HistoryPublisher`).
+
+End of the bag:
+
+* the plant reported the end of the run: once quiet, the missing samples are repaired,
+  the recorder says ``complete`` on ``/r2r/recorder/status`` (the producers may leave),
+  and it closes the bag when they have left (at most ``recorder.finish_timeout``);
+* the plant is gone: only when its ``/r2r/status`` liveliness is lost (or it left the
+  graph) *and* no measurement came for ``recorder.producer_timeout`` s of the
+  recorder's own running time -- never while samples still arrive, and a stall of the
+  recorder itself does not count;
+* SIGINT/SIGTERM: it waits up to ``recorder.interrupt_grace`` s for the plant's final
+  status (under ``ros2 launch`` every node is interrupted at once), then finishes as
+  above; a second signal closes the bag at once.
+
+The metadata ``custom_data`` says what the bag holds: ``r2r.complete`` (``true`` /
+``false``), ``r2r.incomplete_reason``, ``r2r.missing`` (JSON, topic -> samples
+missing) and ``r2r.end_status`` (JSON, the plant's final status).  Exit status 0 for a
+complete bag (or after an interrupt), 3 for an incomplete one.
 
 Run: ``ros2 run r2r_control recorder --ros-args --params-file config/paper_scenario.yaml
 -p recorder.bag_path:=bags/my_run``
@@ -21,11 +42,12 @@ Run: ``ros2 run r2r_control recorder --ros-args --params-file config/paper_scena
 from __future__ import annotations
 
 import datetime as _dt
+import json
 import os
 import struct
 import sys
 import time
-from typing import Any, Dict, Optional
+from typing import Any, Dict, List, Optional
 
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
@@ -39,8 +61,12 @@ from std_msgs.msg import String
 from r2r_control import topics
 from r2r_control.bagio import BagError, BagWriter
 from r2r_control.core.parameters import ParameterError, node_table
-from r2r_control.ros.node_runtime import QOS_LATCHED, QOS_STATUS_WATCH, StackNode, run_node
+from r2r_control.core.plant import PlantConfig
+from r2r_control.ros.node_runtime import (QOS_LATCHED, QOS_RECORDER_STATUS, QOS_REPAIR,
+                                          QOS_REPAIR_CONTROL, QOS_STATUS_WATCH, StackNode,
+                                          run_node)
 from r2r_control.ros.param_table import ParameterGuard, declare_table
+from r2r_control.ros.recorder_coverage import Coverage, count, summarize
 from r2r_control.ros.status import END_STATES, parse_status
 
 #: Deep reliable queues: the recorder must never lose a sample, even when it falls behind
@@ -62,9 +88,15 @@ def default_bag_path(label: str = "run") -> str:
 
 
 class RecorderNode(StackNode):
-    """Raw-subscribes to the stack's topics and writes them to a bag."""
+    """Raw-subscribes to the stack's topics and writes them to a bag (see module doc)."""
 
     realtime_priority_offset = 1  # one below the loop nodes (see run_node)
+
+    _WATCH = 0.1          # s, period of the watch timer
+    _REPAIR_EVERY = 1.0   # s of recorder time between two repair passes during the run
+    _REPAIR_LAG = 1.0     # s of sample time a gap must lie behind the newest sample
+    _QUIET = 0.2          # s without a signal message before the final repair
+    _INTERRUPTED_MAX = 6.0  # s from SIGINT/SIGTERM to the closed bag, at most
 
     def __init__(self, node_name: str = "recorder"):
         super().__init__(node_name)
@@ -82,13 +114,30 @@ class RecorderNode(StackNode):
         except (OSError, BagError) as exc:
             # e.g. the bag exists already: refuse before touching anything
             raise ParameterError([f"recorder.bag_path = {self.path!r}: {exc}"]) from None
+        self.node_id = f"{self.get_fully_qualified_name()}#{os.getpid()}"
         self.counts: Dict[str, int] = {t: 0 for t in topics.RECORDED_TOPICS}
         self.duplicates = 0
-        self._last_stamp: Dict[str, int] = {}
+        self.repaired = 0
+        self.bad_messages = 0
+        self.period_ns = PlantConfig.from_flat(p).period_ns
+        capacity = int(round(p["loop.duration"] * p["loop.rate_hz"])) + 2
+        self.coverage = {t: Coverage(self.period_ns, capacity) for t in topics.SIGNAL_TOPICS}
+        self._off_grid: Dict[str, set] = {t: set() for t in topics.SIGNAL_TOPICS}
         self._latest_sample_ns = 0
-        self._last_message_wall = time.perf_counter()
+        self._last_signal_wall = time.monotonic()
+        self._meas_quiet = 0.0            # s of own running time without a measurement
+        self._last_tick: Optional[float] = None
+        self._since_repair = 0.0
+        self._requested: Dict[str, float] = {}    # topic -> wall time of the last request
+        self._repair_upto: Dict[str, int] = {}    # topic -> index bound of the next pass
+        self._done: Dict[str, Dict[str, Any]] = {}
         self._end_status: Optional[Dict[str, Any]] = None
         self._end_wall = 0.0
+        self._phase = "recording"   # -> repairing -> draining -> closed
+        self._phase_wall = 0.0
+        self._repair_rounds = 0
+        self._interrupted_wall: Optional[float] = None
+        self._incomplete_reason = ""
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
 
         wait_for = [t.strip() for t in p["recorder.wait_for_topics"].split(",") if t.strip()]
@@ -96,6 +145,12 @@ class RecorderNode(StackNode):
         if unknown:
             raise ParameterError([f"recorder.wait_for_topics names topics this recorder does "
                                   f"not record: {unknown}"])
+        self.pub_status = self.create_publisher(String, topics.RECORDER_STATUS,
+                                                QOS_RECORDER_STATUS)
+        self.pub_repair = self.create_publisher(String, topics.REPAIR_REQUEST,
+                                                QOS_REPAIR_CONTROL)
+        self.create_subscription(String, topics.REPAIR_DONE, self._on_repair_done,
+                                 QOS_REPAIR_CONTROL)
         needed = []
         for topic, msgtype in topics.RECORDED_TOPICS.items():
             latched = topic in topics.LATCHED_TOPICS
@@ -110,6 +165,10 @@ class RecorderNode(StackNode):
                 qos = QOS_LATCHED
             else:
                 qos = QOS_RECORD
+            if topic in topics.SIGNAL_TOPICS:
+                self.create_subscription(_TYPES[msgtype], topics.repair_topic(topic),
+                                         self._callback(topic, msgtype, repair=True),
+                                         QOS_REPAIR, raw=True)
             if topic == topics.MEASUREMENT:
                 continue        # subscribed last: the plant starts when it sees this one
             sub = self.create_subscription(_TYPES[msgtype], topic,
@@ -117,54 +176,86 @@ class RecorderNode(StackNode):
                                            event_callbacks=events)
             if topic in wait_for:
                 needed.append(sub)
-        self.when_matched(needed, lambda: self.create_subscription(
-            JointState, topics.MEASUREMENT,
-            self._callback(topics.MEASUREMENT, topics.JOINT_STATE), QOS_RECORD, raw=True))
-        self._finish_timer = None
-        # a plant that ends without a final status we heard (killed, or we were starved
-        # while it lingered) must not leave the recorder waiting for ever
+        self.when_matched(needed, self._subscribe_measurements)
+        self._publish_recorder_status("starting")
+        # a plant that ends without a final status we heard (killed) must not leave the
+        # recorder waiting for ever
         self._plant_seen = False
         self._plant_lost = False
-        self._plant_watch = self.create_timer(0.5, self._watch_plant, clock=self.steady)
+        self._watch_timer = self.create_timer(self._WATCH, self._watch, clock=self.steady)
         self.get_logger().info(f"recording {len(topics.RECORDED_TOPICS)} topics to {self.path} "
                                f"({p['recorder.storage']})")
 
-    def _callback(self, topic: str, msgtype: str):
-        signal = msgtype == topics.JOINT_STATE
-        is_clock = topic == topics.CLOCK
+    # -- subscriptions --------------------------------------------------------------------
+    def _subscribe_measurements(self) -> None:
+        self.create_subscription(JointState, topics.MEASUREMENT,
+                                 self._callback(topics.MEASUREMENT, topics.JOINT_STATE),
+                                 QOS_RECORD, raw=True)
+        self._publish_recorder_status("ready")
+
+    def _publish_recorder_status(self, state: str) -> None:
+        self.pub_status.publish(String(data=json.dumps(
+            {"state": state, "bag": self.path, "node": self.node_id})))
+
+    def _callback(self, topic: str, msgtype: str, repair: bool = False):
+        signal_topic = msgtype == topics.JOINT_STATE and topic in topics.SIGNAL_TOPICS
+        stamped = msgtype in (topics.JOINT_STATE, topics.CLOCK_TYPE)
         is_status = topic == topics.STATUS
+        is_measurement = topic == topics.MEASUREMENT
+        coverage = self.coverage.get(topic)
+        off_grid = self._off_grid.get(topic)
 
         def on_message(raw: bytes) -> None:
             if self.writer is None:
                 return
-            if signal or is_clock:
+            if stamped:
+                if len(raw) < 12:
+                    self.bad_messages += 1      # not even a header: nothing to record
+                    return
                 sec, nsec = _STAMP.unpack_from(raw, 4)
                 stamp = sec * 1_000_000_000 + nsec
-                if signal:
-                    last = self._last_stamp.get(topic)
-                    if last is not None and stamp <= last:
-                        self.duplicates += 1     # a re-sent sample
+                if signal_topic:
+                    k = coverage.index(stamp)
+                    if k is not None:
+                        new = coverage.add(k)
+                    else:
+                        new = stamp not in off_grid
+                        off_grid.add(stamp)
+                    if not new:
+                        self.duplicates += 1     # a re-sent (or repaired twice) sample
                         return
-                    self._last_stamp[topic] = stamp
+                    if repair:
+                        self.repaired += 1
+                    self._last_signal_wall = time.monotonic()
+                    if is_measurement:
+                        self._meas_quiet = 0.0
                     if stamp > self._latest_sample_ns:
                         self._latest_sample_ns = stamp
             else:
                 stamp = self._latest_sample_ns
-            self.writer.write_raw(topic, stamp, raw)
+            try:
+                self.writer.write_raw(topic, stamp, raw)
+            except (OSError, BagError) as exc:
+                self._fail_write(exc)
+                return
             self.counts[topic] += 1
-            self._last_message_wall = time.perf_counter()
             if is_status:
                 self._on_status(raw)
 
         return on_message
+
+    def _fail_write(self, exc: Exception) -> None:
+        """Writing failed (e.g. the disk is full): close what there is, exit 3."""
+        self._incomplete_reason = f"writing the bag failed: {exc}"
+        self.close()
+        self.request_shutdown(3, f"bag {self.path} is INCOMPLETE: {self._incomplete_reason}")
 
     def _on_status(self, raw: bytes) -> None:
         from rclpy.serialization import deserialize_message
         status = parse_status(deserialize_message(raw, String).data)
         if status.get("state") in END_STATES and self._end_status is None:
             self._end_status = status
-            self._end_wall = time.perf_counter()
-            self._finish_timer = self.create_timer(0.05, self._maybe_finish, clock=self.steady)
+            self._end_wall = time.monotonic()
 
     def _on_plant_liveliness(self, event) -> None:
         """DDS liveliness of the /r2r/status publishers (the plant offers a 1 s lease)."""
@@ -173,55 +264,181 @@ class RecorderNode(StackNode):
         elif self._plant_seen:
             self._plant_lost = True
 
-    def _watch_plant(self) -> None:
-        if self._end_status is not None or self.writer is None:
-            self._plant_watch.cancel()
+    def _on_repair_done(self, msg: String) -> None:
+        try:
+            done = json.loads(msg.data)
+            if done.get("id") != self.node_id or done.get("topic") not in self.coverage:
+                return
+            self.coverage[done["topic"]].mark_absent(done.get("unavailable") or [])
+        except (ValueError, TypeError, AttributeError):
             return
+        self._done[done["topic"]] = done
+        if done.get("evicted"):
+            self.get_logger().error(
+                f"{done['topic']}: {count(done['evicted'])} sample(s) are no longer in "
+                f"{done.get('node')}'s history (loop.history_depth)")
+
+    # -- repair -----------------------------------------------------------------------------
+    def _request_repair(self, topic: str, missing: List[List[int]]) -> None:
+        self._requested[topic] = time.monotonic()
+        self._done.pop(topic, None)
+        self.pub_repair.publish(String(data=json.dumps(
+            {"id": self.node_id, "topic": topic, "ranges": missing[:5000],
+             "period_ns": self.period_ns})))
+        self.get_logger().info(f"asking for {count(missing[:5000])} sample(s) of {topic} "
+                               "that did not arrive")
+
+    def _repair_during_run(self) -> None:
+        """Ask for samples still missing that were already behind the newest one by
+        ``_REPAIR_LAG`` of sample time at the previous pass (DDS has had a pass period to
+        deliver them: a recorder back from a stall first gets its backlog)."""
+        lag = max(100, int(self._REPAIR_LAG * self.params["loop.rate_hz"]))
+        now = time.monotonic()
+        for topic, cov in self.coverage.items():
+            upto, self._repair_upto[topic] = self._repair_upto.get(topic, 0), cov.highest - lag
+            if now - self._requested.get(topic, -1e9) < 3.0:
+                continue
+            missing = cov.missing(upto)
+            if missing:
+                self._request_repair(topic, missing)
+
+    def _missing_at_end(self) -> Dict[str, List[List[int]]]:
+        samples = int(self._end_status.get("samples", 0)) if self._end_status else (
+            self.coverage[topics.MEASUREMENT].highest + 1)
+        return {t: m for t, cov in self.coverage.items() if (m := cov.missing(samples))}
+
+    # -- the watch: plant alive?  end of the run ------------------------------------------
+    def _watch(self) -> None:
+        now = time.monotonic()
+        last, self._last_tick = self._last_tick, now
+        dt = 0.0 if last is None else min(now - last, 2 * self._WATCH)  # own stall: 1 tick
+        if self.writer is None:
+            self._watch_timer.cancel()
+            return
+        self._meas_quiet += dt
+        if (self._interrupted_wall is not None
+                and now - self._interrupted_wall >= self._INTERRUPTED_MAX):
+            self._finish(0)         # interrupted: never longer than this in all
+            return
+        if self._phase == "recording":
+            self._watch_recording(now, dt)
+        if self._phase == "repairing":
+            self._watch_repairing(now)
+        if self._phase == "draining":
+            self._watch_draining(now)
+
+    def _watch_recording(self, now: float, dt: float) -> None:
+        if self._end_status is not None:
+            if now - self._last_signal_wall >= self._QUIET or now - self._end_wall >= 1.0:
+                self._start_final_repair(now)
+            return
+        if self._interrupted_wall is not None:
+            if now - self._interrupted_wall >= self.params["recorder.interrupt_grace"]:
+                self._incomplete_reason = ("the recorder was interrupted before the plant "
+                                           "reported the end of the run")
+                self._finish(0)
+            return
+        self._since_repair += dt
+        if self._since_repair >= self._REPAIR_EVERY:
+            self._since_repair = 0.0
+            self._repair_during_run()
         if not self._plant_lost and self.count_publishers(topics.STATUS) > 0:
             self._plant_seen = True
             return
-        # the plant is gone (liveliness lost, or it left the graph): finish once quiet
-        if self._plant_seen and time.perf_counter() - self._last_message_wall >= 1.0:
-            self._plant_watch.cancel()
-            self.close()
-            self.request_shutdown(
-                3, f"bag {self.path} is INCOMPLETE: the plant left without a final status "
-                   f"(recorded {self.counts[topics.MEASUREMENT]} measurements)")
+        if self._plant_seen and self._meas_quiet >= self.params["recorder.producer_timeout"]:
+            self._incomplete_reason = (
+                f"the plant left without a final status (no measurement for "
+                f"{self._meas_quiet:.1f} s and its /r2r/status liveliness lost)")
+            self._finish(3)
 
-    def _maybe_finish(self) -> None:
-        """Close the bag once the run is over and everything is in: the measurements
-        are complete, the producers have left the graph (they leave only when this
-        reader has acknowledged all they sent: StackNode.shutdown_when_delivered) and
-        nothing came for 0.2 s; or ``recorder.finish_timeout`` after the end."""
-        now = time.perf_counter()
-        # samples the plant dropped on purpose (fault injection) never come
-        expected = (int(self._end_status.get("samples", 0))
-                    - int(self._end_status.get("dropped_samples", 0)))
-        complete = self.counts[topics.MEASUREMENT] >= expected
-        quiet = now - self._last_message_wall >= 0.2
-        timed_out = now - self._end_wall >= self.params["recorder.finish_timeout"]
-        producers_left = complete and quiet and not any(
-            self.count_publishers(t) for t in topics.SIGNAL_TOPICS)
-        if producers_left or timed_out:
-            self._finish_timer.cancel()
-            self.close()
-            if timed_out and not complete:
-                # the bag is readable but misses samples: say so and fail the run (exit 3)
-                self.request_shutdown(
-                    3, f"bag {self.path} is INCOMPLETE: {self.counts[topics.MEASUREMENT]} of "
-                       f"{expected} measurements arrived within recorder.finish_timeout")
-            else:
-                self.request_shutdown(0, f"bag {self.path} closed")
+    def _start_final_repair(self, now: float) -> None:
+        self._phase, self._phase_wall = "repairing", now
+        missing = self._missing_at_end()
+        for topic, ranges_ in missing.items():
+            self._request_repair(topic, ranges_)
 
-    def close(self) -> None:
-        """Finish the bag (idempotent)."""
-        if self.writer is None:
+    def _watch_repairing(self, now: float) -> None:
+        missing = self._missing_at_end()
+        waited = now - self._phase_wall
+        answered = all(t in self._done for t in missing)
+        # the repaired samples come on other topics than the answer: give them a moment
+        settled = answered and now - max((self._requested.get(t, 0.0) for t in missing),
+                                         default=0.0) >= 0.3
+        if missing and waited < self.params["recorder.repair_timeout"]:
+            if settled and self._repair_rounds < 3:
+                self._repair_rounds += 1
+                for topic, ranges_ in missing.items():
+                    self._request_repair(topic, ranges_)
             return
+        if missing:
+            self._incomplete_reason = (
+                "samples missing after repair: "
+                + summarize([(t, count(r)) for t, r in missing.items()]))
+        self._phase, self._phase_wall = "draining", now
+        self._publish_recorder_status("complete")
+
+    def _watch_draining(self, now: float) -> None:
+        """Close once the producers have left (they leave when this reader acknowledged
+        all they sent and said ``complete``) and nothing came for a moment, or after
+        ``recorder.finish_timeout``."""
+        left = not any(self.count_publishers(t) for t in topics.SIGNAL_TOPICS)
+        quiet = now - self._last_signal_wall >= self._QUIET
+        if (left and quiet) or now - self._end_wall >= self.params["recorder.finish_timeout"]:
+            self._finish(0)
+
+    def on_interrupt(self, signum: int) -> None:
+        """SIGINT/SIGTERM: wait a moment for the plant's final status, then finish."""
+        if self._interrupted_wall is None:
+            self._interrupted_wall = time.monotonic()
+            self.get_logger().info("interrupted: finishing the bag")
+
+    # -- closing ----------------------------------------------------------------------------
+    def completeness(self) -> Dict[str, Any]:
+        """What the bag holds, as written into its metadata ``custom_data``."""
+        samples = (int(self._end_status.get("samples", 0)) if self._end_status
+                   else self.coverage[topics.MEASUREMENT].highest + 1)
+        missing = {t: cov.count_missing(samples) for t, cov in self.coverage.items()}
+        reason = self._incomplete_reason
+        if not reason and self._end_status is None:
+            reason = "the bag ends before the plant reported the end of the run"
+        if not reason and any(missing.values()):
+            reason = "samples missing: " + summarize(list(missing.items()))
+        return {"complete": not reason, "reason": reason, "missing": missing,
+                "samples": samples, "end_status": self._end_status}
+
+    def _finish(self, status: int) -> None:
+        info = self.close()
+        if info is None:
+            return
+        if not info["complete"] and status == 0 and self._interrupted_wall is None:
+            status = 3
+        if info["complete"]:
+            self.request_shutdown(status, f"bag {self.path} closed, complete")
+        else:
+            self.request_shutdown(status, f"bag {self.path} is INCOMPLETE: {info['reason']}")
+
+    def close(self) -> Optional[Dict[str, Any]]:
+        """Finish the bag with its completeness mark (idempotent; None if closed)."""
+        if self.writer is None:
+            return None
         writer, self.writer = self.writer, None
-        writer.close()
+        info = self.completeness()
+        try:
+            writer.set_custom_data("r2r.complete", "true" if info["complete"] else "false")
+            writer.set_custom_data("r2r.incomplete_reason", info["reason"])
+            writer.set_custom_data("r2r.missing", json.dumps(info["missing"]))
+            writer.set_custom_data("r2r.end_status", json.dumps(info["end_status"] or {}))
+            writer.close()
+        except (OSError, BagError) as exc:
+            self.get_logger().error(f"closing the bag failed: {exc}")
+        self._phase = "closed"
+        self._publish_recorder_status("closed")
         summary = ", ".join(f"{t} {n}" for t, n in self.counts.items() if n)
-        self.get_logger().info(f"bag closed: {self.path} ({summary}; {self.duplicates} "
-                               "re-sent samples skipped)")
+        self.get_logger().info(
+            f"bag closed: {self.path} ({summary}; {self.duplicates} re-sent samples "
+            f"skipped, {self.repaired} repaired)"
+            + ("" if info["complete"] else f"; INCOMPLETE: {info['reason']}"))
+        return info
 
     def destroy_node(self) -> None:
         self.close()

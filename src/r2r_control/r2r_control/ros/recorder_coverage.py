@@ -1,0 +1,115 @@
+"""Which samples of each signal topic a recorder holds (no ROS import).
+
+Every signal topic of the stack carries one message per sample k, stamped exactly
+``k * period_ns`` (``core.plant.sample_time``), so a bag is complete when, for every
+signal topic, each k of the run is either recorded or known never to have been
+published (a sample the plant dropped on purpose, a measurement the controller never
+received in real time).  :class:`Coverage` keeps that per topic in one byte per sample;
+:func:`ranges` turns index lists into the inclusive ranges the repair protocol uses
+(:mod:`r2r_control.topics`).
+"""
+
+from __future__ import annotations
+
+from typing import Iterable, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+MISSING, HAVE, ABSENT = 0, 1, 2
+
+
+def ranges(indices: Iterable[int]) -> List[List[int]]:
+    """Inclusive ``[first, last]`` ranges of sorted, distinct ``indices``."""
+    out: List[List[int]] = []
+    for k in indices:
+        k = int(k)
+        if out and out[-1][1] == k - 1:
+            out[-1][1] = k
+        else:
+            out.append([k, k])
+    return out
+
+
+def count(ranges_: Sequence[Sequence[int]]) -> int:
+    """Number of indices in inclusive ranges."""
+    return sum(int(b) - int(a) + 1 for a, b in ranges_)
+
+
+class Coverage:
+    """Samples 0..capacity-1 of one topic: missing, recorded, or known absent.
+
+    Parameters
+    ----------
+    period_ns : int
+        Sample period; a stamp that is not a multiple of it, or beyond ``capacity``
+        samples, is not a sample of this run's grid (:meth:`index` returns None).
+    capacity : int
+        Largest number of samples the run can have.
+    """
+
+    def __init__(self, period_ns: int, capacity: int):
+        self.period_ns = int(period_ns)
+        self.capacity = int(capacity)
+        self._state = bytearray(min(self.capacity, 4096))
+        self.highest = -1          # highest recorded index
+        self._clean_below = 0      # every index below is recorded or absent
+
+    def index(self, stamp_ns: int) -> Optional[int]:
+        """Sample index of a stamp on this run's grid, else None."""
+        k, rem = divmod(int(stamp_ns), self.period_ns)
+        if rem or k < 0 or k >= self.capacity:
+            return None
+        return k
+
+    def _grow(self, k: int) -> None:
+        if k >= len(self._state):
+            self._state.extend(bytes(min(self.capacity, max(2 * len(self._state), k + 1))
+                                     - len(self._state)))
+
+    def add(self, k: int) -> bool:
+        """Mark sample ``k`` recorded; False if it was recorded already (a re-send)."""
+        self._grow(k)
+        if self._state[k] == HAVE:
+            return False
+        self._state[k] = HAVE
+        if k > self.highest:
+            self.highest = k
+        return True
+
+    def mark_absent(self, ranges_: Sequence[Sequence[int]]) -> None:
+        """The producer says these samples were never published: not missing."""
+        for a, b in ranges_:
+            a, b = max(0, int(a)), min(self.capacity - 1, int(b))
+            if b < a:
+                continue
+            self._grow(b)
+            for k in range(a, b + 1):
+                if self._state[k] == MISSING:
+                    self._state[k] = ABSENT
+
+    def missing(self, upto: int, limit: int = 100000) -> List[List[int]]:
+        """Inclusive ranges of the missing samples below ``upto`` (at most ``limit``
+        ranges, the oldest first)."""
+        upto = min(int(upto), self.capacity)
+        start = self._clean_below
+        if upto <= start:
+            return []
+        self._grow(upto - 1)
+        state = np.frombuffer(self._state[start:upto], dtype=np.uint8)   # a copy
+        gaps = np.flatnonzero(state == MISSING)
+        if gaps.size == 0:
+            self._clean_below = upto
+            return []
+        self._clean_below = start + int(gaps[0])
+        return ranges((gaps[: 10 * limit] + start).tolist())[:limit]
+
+    def count_missing(self, upto: int) -> int:
+        return count(self.missing(upto))
+
+    def recorded(self) -> int:
+        return int(np.count_nonzero(np.frombuffer(bytes(self._state), np.uint8) == HAVE))
+
+
+def summarize(missing: Sequence[Tuple[str, int]]) -> str:
+    """``"/r2r/command 12, /r2r/truth 3"`` for the topics that miss samples."""
+    return ", ".join(f"{topic} {n}" for topic, n in missing if n)
