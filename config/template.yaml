@@ -76,8 +76,10 @@
     plant.drop_fraction: 0.0
     # Lockstep: publish /clock every this many samples (tools only; the loop itself is driven by the stamped messages). Allowed: [1, 1e+06]. Fixed for a run.
     plant.clock_divider: 10
-    # Lockstep: number of subscribers of /r2r/measurement to wait for before the first sample (observer + controller; the launcher adds the recorder). Allowed: [0, 100]. Fixed for a run.
+    # Lockstep: number of loop nodes subscribed to /r2r/measurement to wait for before the first sample (observer + controller; recorders are counted by plant.wait_for_recorder, not here). Allowed: [0, 100]. Fixed for a run.
     plant.wait_for_subscribers: 2
+    # Lockstep: also wait until at least one recorder has announced itself ready on /r2r/recorder/status, and for one more /r2r/measurement subscriber per ready recorder, before the first sample (false: start without a recorder). Allowed: any. Fixed for a run.
+    plant.wait_for_recorder: true
     # Lockstep: re-publish the current sample when no command for it arrived within this wall-clock time (lost message or late joiner). [s] Allowed: [0.001, 3600] s.
     plant.resend_period: 1.0
     # Real time: a torque command older than this is stale and the drives get zero torque. [s] Allowed: (0, 3600] s.

@@ -262,8 +262,13 @@ PLANT_PARAMS: Tuple[ParamSpec, ...] = (
               "Lockstep: publish /clock every this many samples (tools only; the loop itself "
               "is driven by the stamped messages).", 1, 1000000),
     ParamSpec("plant.wait_for_subscribers", INTEGER, 2, "",
-              "Lockstep: number of subscribers of /r2r/measurement to wait for before the "
-              "first sample (observer + controller; the launcher adds the recorder).", 0, 100),
+              "Lockstep: number of loop nodes subscribed to /r2r/measurement to wait for "
+              "before the first sample (observer + controller; recorders are counted by "
+              "plant.wait_for_recorder, not here).", 0, 100),
+    ParamSpec("plant.wait_for_recorder", BOOL, True, "-",
+              "Lockstep: also wait until at least one recorder has announced itself ready on "
+              "/r2r/recorder/status, and for one more /r2r/measurement subscriber per ready "
+              "recorder, before the first sample (false: start without a recorder)."),
     _d("plant.resend_period", 1.0, "s",
        "Lockstep: re-publish the current sample when no command for it arrived within this "
        "wall-clock time (lost message or late joiner).", 0.001, 3600.0, runtime=True),
