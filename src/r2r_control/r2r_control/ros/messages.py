@@ -218,7 +218,7 @@ class Diagnostics:
     """
 
     def __init__(self, node, name: str, min_interval: float = 0.1):
-        from r2r_control.ros.node_runtime import QOS_PUBLISH
+        from r2r_control.ros.node_runtime import QOS_DIAGNOSTICS
 
         self.labels = topics.DIAGNOSTIC_LABELS[name]
         self.counters = {label: 0.0 for label in self.labels}
@@ -226,7 +226,9 @@ class Diagnostics:
         self._published_stamp: Optional[int] = None
         self._interval_ns = int(min_interval * 1e9)
         self.stamp_ns = 0
-        self._pub = node.create_publisher(JointState, topics.DIAGNOSTICS[name], QOS_PUBLISH)
+        # offers a 1 s DDS liveliness lease: the node's sign of life for its peers
+        self._pub = node.create_publisher(JointState, topics.DIAGNOSTICS[name],
+                                          QOS_DIAGNOSTICS)
 
     def bump(self, label: str, by: float = 1.0) -> None:
         self.counters[label] += by

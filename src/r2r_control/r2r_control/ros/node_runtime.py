@@ -239,14 +239,21 @@ QOS_RECORDER_STATUS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL,
                                  history=HistoryPolicy.KEEP_LAST, depth=10)
 
-#: ``/r2r/command`` publishers: QOS_PUBLISH with AUTOMATIC liveliness and a 1 s lease, so
-#: that a lockstep plant learns that its controller died (``plant.peer_timeout``).
-#: Subscribers that ask for no lease match it as before.
-QOS_COMMAND = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE,
-                         history=HistoryPolicy.KEEP_LAST, depth=10000,
-                         liveliness=LivelinessPolicy.AUTOMATIC,
-                         liveliness_lease_duration=Duration(seconds=1.0))
+#: ``/r2r/<node>/diagnostics`` publishers: QOS_PUBLISH with AUTOMATIC liveliness and a
+#: 1 s lease: the node's sign of life (a lockstep plant learns within seconds that its
+#: controller died, ``plant.peer_timeout``).  Subscribers asking for no lease (the
+#: recorder) match it as before.
+QOS_DIAGNOSTICS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE,
+                             history=HistoryPolicy.KEEP_LAST, depth=10000,
+                             liveliness=LivelinessPolicy.AUTOMATIC,
+                             liveliness_lease_duration=Duration(seconds=1.0))
+#: The subscription that watches a node's diagnostics liveliness (2 s >= 1 s offered).
+QOS_DIAGNOSTICS_WATCH = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                                   durability=DurabilityPolicy.VOLATILE,
+                                   history=HistoryPolicy.KEEP_LAST, depth=10,
+                                   liveliness=LivelinessPolicy.AUTOMATIC,
+                                   liveliness_lease_duration=Duration(seconds=2.0))
 
 
 # ----------------------------------------------------------------------------------------

@@ -20,8 +20,9 @@ End (``/r2r/status``, latched; exit status):
 * ``finished`` after ``loop.duration`` (0);
 * ``ended`` with a reason: the unwinder reached its core, or, in lockstep, the
   controller is gone -- no command for ``plant.peer_timeout`` s of the plant's own
-  running time and the ``/r2r/command`` publisher lost its DDS liveliness or left the
-  graph -- or no command came for ``plant.command_wait_timeout`` s (3);
+  running time, and the controller's DDS liveliness (offered by its diagnostics
+  publisher) is lost or ``/r2r/command`` has no publisher left -- or no command came
+  for ``plant.command_wait_timeout`` s (3);
 * ``ended``, reason ``interrupted``: SIGINT/SIGTERM (0).
 
 Run: ``ros2 run r2r_control plant --ros-args --params-file config/paper_scenario.yaml``
@@ -47,8 +48,8 @@ from r2r_control.core.plant import Plant, PlantConfig
 from r2r_control.core.signals import Sinusoid
 from r2r_control.ros.messages import (BadMessage, Diagnostics, command_from_msg,
                                       measurement_bytes, truth_bytes)
-from r2r_control.ros.node_runtime import (QOS_CONTROL, QOS_PUBLISH, QOS_STATUS, StackNode,
-                                          ns_to_stamp, run_node)
+from r2r_control.ros.node_runtime import (QOS_CONTROL, QOS_DIAGNOSTICS_WATCH, QOS_PUBLISH,
+                                          QOS_STATUS, StackNode, ns_to_stamp, run_node)
 from r2r_control.ros.param_table import ParameterGuard, declare_table
 
 
@@ -84,10 +85,14 @@ class PlantNode(StackNode):
         self.pub_status = self.create_publisher(String, topics.STATUS, QOS_STATUS)
         self.pub_clock = (self.create_publisher(ClockMsg, topics.CLOCK, QOS_PUBLISH)
                           if self.mode == "lockstep" else None)
-        self._commanders_alive: Optional[int] = None   # DDS liveliness of /r2r/command
         self.create_subscription(JointState, topics.COMMAND, self._on_command, QOS_CONTROL,
-                                 raw=True, event_callbacks=SubscriptionEventCallbacks(
-                                     liveliness=self._on_commander_liveliness))
+                                 raw=True)
+        # the controller's sign of life: the DDS liveliness of its diagnostics publisher
+        self._controller_alive: Optional[int] = None
+        self.create_subscription(JointState, topics.DIAGNOSTICS["controller"],
+                                 lambda _raw: None, QOS_DIAGNOSTICS_WATCH, raw=True,
+                                 event_callbacks=SubscriptionEventCallbacks(
+                                     liveliness=self._on_controller_liveliness))
 
         self.diag = Diagnostics(self, "plant")
         self._drop_rng = random.Random(p["plant.noise.seed"] + 1)
@@ -230,8 +235,8 @@ class PlantNode(StackNode):
                 "latency_p99_ms": 1e3 * percentile(self._latencies, 99)}
 
     # -- commands ------------------------------------------------------------------------------
-    def _on_commander_liveliness(self, event) -> None:
-        self._commanders_alive = event.alive_count
+    def _on_controller_liveliness(self, event) -> None:
+        self._controller_alive = event.alive_count
 
     def _on_command(self, msg: bytes) -> None:
         self._command_quiet = 0.0       # a controller is there (whatever it sent)
@@ -311,10 +316,10 @@ class PlantNode(StackNode):
         self._command_quiet += min(now - last, 0.5)
         quiet = self._command_quiet
         p = self.params
-        gone = (self._commanders_alive == 0 or self.count_publishers(topics.COMMAND) == 0)
+        gone = (self._controller_alive == 0 or self.count_publishers(topics.COMMAND) == 0)
         if quiet >= p["plant.peer_timeout"] and gone:
             self._finish("ended", f"no controller: no command for {quiet:.1f} s and "
-                         f"{topics.COMMAND} has no live publisher (plant.peer_timeout)")
+                         "the controller's liveliness is lost (plant.peer_timeout)")
         elif quiet >= p["plant.command_wait_timeout"]:
             self._finish("ended", f"no command for sample {self.plant.step_index} within "
                          f"{quiet:.1f} s (plant.command_wait_timeout)")

@@ -136,6 +136,7 @@ class RecorderNode(StackNode):
         self._phase = "recording"   # -> repairing -> draining -> closed
         self._phase_wall = 0.0
         self._repair_rounds = 0
+        self._silent: set = set()      # topics whose producer did not answer a repair
         self._interrupted_wall: Optional[float] = None
         self._incomplete_reason = ""
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -374,6 +375,8 @@ class RecorderNode(StackNode):
             self._incomplete_reason = (
                 "samples missing after repair: "
                 + summarize([(t, count(r)) for t, r in missing.items()]))
+            # a producer that did not answer is dead or stuck: do not wait for it to leave
+            self._silent = {t for t in missing if t not in self._done}
         self._phase, self._phase_wall = "draining", now
         self._publish_recorder_status("complete")
 
@@ -381,7 +384,8 @@ class RecorderNode(StackNode):
         """Close once the producers have left (they leave when this reader acknowledged
         all they sent and said ``complete``) and nothing came for a moment, or after
         ``recorder.finish_timeout``."""
-        left = not any(self.count_publishers(t) for t in topics.SIGNAL_TOPICS)
+        left = not any(self.count_publishers(t) for t in topics.SIGNAL_TOPICS
+                       if t not in self._silent)
         quiet = now - self._last_signal_wall >= self._QUIET
         if (left and quiet) or now - self._end_wall >= self.params["recorder.finish_timeout"]:
             self._finish(0)
