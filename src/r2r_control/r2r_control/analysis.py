@@ -5,12 +5,17 @@
 * :func:`load_run` reads either kind of bag back into a ``SimulationResult`` (same
   column names as the in-process simulation), so metrics, plots and the lockstep
   equality check use one code path.
+* :func:`bag_completeness` says whether a bag holds the whole run (every sample of
+  every signal topic and the plant's end-of-run status); :func:`load_run` warns about
+  an incomplete bag and attaches the answer to the run (``run.completeness``).
 """
 
 from __future__ import annotations
 
 import json
-from typing import Any, Dict, Optional
+import sys
+from dataclasses import dataclass, field
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -27,15 +32,368 @@ class MissingTopic(bagio.BagError):
     """The bag lacks a topic the analysis needs (the message names it)."""
 
 
-def write_result_bag(result: SimulationResult, path: str, *, storage: str = "mcap") -> str:
-    """Write an in-process run as a bag with the node stack's topics and layouts."""
+#: States of the plant's final ``/r2r/status``: the run is over.
+END_STATES = ("finished", "ended")
+#: Topics whose samples answer a measurement (in real time they may lack samples).
+ANSWER_TOPICS = (topics.COMMAND, topics.ESTIMATE, topics.INTERNALS)
+
+
+class IncompleteBag(bagio.BagError):
+    """The bag does not hold the whole run (:func:`load_run` with
+    ``allow_incomplete=False``); ``completeness`` has the details."""
+
+    def __init__(self, path: Any, problem: str, completeness: "Completeness") -> None:
+        super().__init__(path, problem)
+        self.completeness = completeness
+
+
+@dataclass
+class Completeness:
+    """Whether a bag holds its whole run (the answer of :func:`bag_completeness`).
+
+    Attributes
+    ----------
+    path : str
+        The bag.
+    complete : bool
+        True when ``reasons`` is empty: every expected sample of every signal topic is
+        there and the run's end is known.  A run that ended early (``ended_early``) with
+        all its samples is complete.
+    reasons : list of str
+        One sentence per problem (the recorder's mark, no end-of-run status, the
+        samples missing on one topic, stamps off the sample grid).
+    missing : dict of str to int
+        Topic -> number of missing samples that make the bag incomplete; only topics
+        with a count > 0 (``{}`` for a complete bag).
+    end_state : str or None
+        State of the end-of-run status (``finished`` or ``ended``); without one, the
+        state of the last ``/r2r/status`` (e.g. ``running``); None if the bag has no
+        status at all.
+    samples_expected : int or None
+        Samples of the run: ``samples`` of the end-of-run status; without one, the
+        planned ``loop.duration * loop.rate_hz + 1`` (or the highest sample seen + 1,
+        if larger or no parameters); None if nothing tells.
+    ended_early : bool
+        The end-of-run status is ``ended`` (the plant stopped the run before
+        ``loop.duration``: a limit, or ``interrupted`` on Ctrl-C); ``finished`` is not
+        an early end.
+    end_reason : str or None
+        The ``reason`` of an ``ended`` status (``"ended"`` if it gives none); None
+        otherwise.
+    mode : str or None
+        ``loop.mode`` of the run (from the status, else the run parameters).
+    dropped_samples : int
+        ``dropped_samples`` of the end-of-run status (real time, fault injection).
+    mark : bool or None
+        The recorder's ``r2r.complete`` mark; None when the bag has none (or when it
+        was ``true`` in a bag rebuilt by ``recover_bag``, which no longer holds).
+    """
+
+    path: str
+    complete: bool
+    reasons: List[str] = field(default_factory=list)
+    missing: Dict[str, int] = field(default_factory=dict)
+    end_state: Optional[str] = None
+    samples_expected: Optional[int] = None
+    ended_early: bool = False
+    end_reason: Optional[str] = None
+    mode: Optional[str] = None
+    dropped_samples: int = 0
+    mark: Optional[bool] = None
+
+    def warnings(self) -> List[str]:
+        """One ``WARNING: bag <path> is INCOMPLETE: <reason>`` line per problem."""
+        return [f"WARNING: bag {self.path} is INCOMPLETE: {r}" for r in self.reasons]
+
+    def fields(self) -> Dict[str, Any]:
+        """The fields a metrics row carries: ``complete``, ``missing``,
+        ``incomplete_reasons``, ``ended_early``, ``end_reason``, ``samples_expected``."""
+        return {"complete": self.complete, "missing": dict(self.missing),
+                "incomplete_reasons": list(self.reasons), "ended_early": self.ended_early,
+                "end_reason": self.end_reason, "samples_expected": self.samples_expected}
+
+
+def _stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+def _parse_json(text: Any) -> Any:
+    if not isinstance(text, str) or not text.strip():
+        return None
+    try:
+        return json.loads(text)
+    except ValueError:
+        return None
+
+
+def _parse_status(text: str) -> Dict[str, Any]:
+    status = _parse_json(text)
+    return status if isinstance(status, dict) else {"state": "unknown", "reason": text}
+
+
+def _read_statuses(path: Any, summary: Mapping[str, Any]) -> Tuple[List[Dict[str, Any]],
+                                                                  Optional[str]]:
+    """Every ``/r2r/status`` of the bag, parsed, and the problem reading them (or None)."""
+    if not summary["topics"].get(topics.STATUS, {}).get("count"):
+        return [], None
+    try:
+        return [_parse_status(text) for _log, text in bagio.read_strings(path, topics.STATUS)], None
+    except (bagio.BagError, ValueError) as exc:
+        return [], f"{topics.STATUS} cannot be read ({exc})"
+
+
+def _int(value: Any, default: int = 0) -> int:
+    try:
+        return int(value)
+    except (TypeError, ValueError):
+        return default
+
+
+def _period_ns(params: Mapping[str, Any], stamps: Mapping[str, np.ndarray]) -> Optional[int]:
+    """Sample period in ns: from ``loop.rate_hz`` (as ``PlantConfig.period_ns``), else
+    the smallest stamp step of the measurements; None if neither tells."""
+    try:
+        rate = float(params.get("loop.rate_hz"))
+        if rate > 0 and np.isfinite(rate):
+            return int(round(1e9 / rate))
+    except (TypeError, ValueError):
+        pass
+    m = np.unique(stamps.get(topics.MEASUREMENT, np.zeros(0, np.int64)))
+    steps = np.diff(m)
+    steps = steps[steps > 0]
+    return int(steps.min()) if steps.size else None
+
+
+def _planned_samples(params: Mapping[str, Any]) -> Optional[int]:
+    try:
+        return int(round(float(params["loop.duration"]) * float(params["loop.rate_hz"]))) + 1
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def _completeness(path: Any, summary: Mapping[str, Any], stamps: Mapping[str, np.ndarray],
+                  statuses: Sequence[Dict[str, Any]], status_problem: Optional[str] = None
+                  ) -> Completeness:
+    """:func:`bag_completeness` from what is read already (``stamps``: topic ->
+    ``stamp_ns`` of every signal topic the bag has)."""
+    custom = summary.get("custom_data") or {}
+    params = summary.get("parameters") or {}
+    reasons: List[str] = []
+    missing: Dict[str, int] = {}
+
+    # (1) the recorder's mark
+    mark: Optional[bool] = None
+    mark_end: Optional[Dict[str, Any]] = None
+    mark_missing: Dict[str, int] = {}
+    if bagio.CUSTOM_KEY_COMPLETE in custom:
+        raw = str(custom[bagio.CUSTOM_KEY_COMPLETE]).strip().lower()
+        if raw in ("true", "false"):
+            mark = raw == "true"
+        else:
+            reasons.append(f"the recorder's mark {bagio.CUSTOM_KEY_COMPLETE} is "
+                           f"{custom[bagio.CUSTOM_KEY_COMPLETE]!r}, neither true nor false")
+        if mark is True and bagio.CUSTOM_KEY_RECOVERED in custom:
+            mark = None         # written before the bag was rebuilt: no longer holds
+        end = _parse_json(custom.get(bagio.CUSTOM_KEY_END_STATUS))
+        mark_end = end if isinstance(end, dict) and end.get("state") in END_STATES else None
+        counts = _parse_json(custom.get(bagio.CUSTOM_KEY_MISSING))
+        if isinstance(counts, dict):
+            mark_missing = {str(t): _int(n) for t, n in counts.items() if _int(n) > 0}
+        if mark is False:
+            why = str(custom.get(bagio.CUSTOM_KEY_INCOMPLETE_REASON, "")).strip()
+            text = f"the recorder marked it incomplete: {why or 'no reason given'}"
+            if mark_missing:
+                text += " (recorder's count of missing samples: " + ", ".join(
+                    f"{t} {n}" for t, n in mark_missing.items()) + ")"
+            reasons.append(text)
+            missing.update(mark_missing)
+
+    # (2) the end of the run
+    last = statuses[-1] if statuses else None
+    end_status = mark_end
+    if end_status is None and last is not None and last.get("state") in END_STATES:
+        end_status = last
+    end_state = (end_status or last or {}).get("state")
+    if status_problem:
+        reasons.append(status_problem)
+    elif end_status is None and mark is not True:
+        if last is None:
+            reasons.append(f"no {topics.STATUS} message: the end of the run is unknown")
+        else:
+            reasons.append(
+                f"no end-of-run status: the last {topics.STATUS} is {end_state!r} (step "
+                f"{last.get('step', '?')}), not finished/ended: the run was cut short (plant "
+                "killed, or recording stopped before the end)")
+    info = end_status or last or {}
+    mode = info.get("mode") if info.get("mode") in ("lockstep", "realtime") else None
+    mode = mode or params.get("loop.mode")
+    realtime = mode == "realtime"
+    dropped = _int((end_status or {}).get("dropped_samples", 0))
+    ended_early = bool(end_status) and end_status.get("state") == "ended"
+    end_reason = (str(end_status.get("reason") or "ended") if ended_early else None)
+
+    # (3) every sample of every signal topic
+    period = _period_ns(params, stamps)
+    uniq = {t: np.unique(np.asarray(s, dtype=np.int64)) for t, s in stamps.items()}
+    highest = None
+    if period:
+        tops = [int(u[-1]) // period for u in uniq.values() if u.size]
+        highest = max(tops) + 1 if tops else None
+    if end_status is not None and "samples" in end_status:
+        expected: Optional[int] = _int(end_status.get("samples"), 0)
+    elif end_status is not None and "step" in end_status:
+        expected = _int(end_status.get("step"), -1) + 1
+    elif mark is True:
+        expected = highest
+    else:
+        planned = _planned_samples(params)
+        options = [n for n in (planned, highest) if n is not None]
+        expected = max(options) if options else None
+    if expected is not None:
+        for topic in topics.SIGNAL_TOPICS:
+            u = uniq.get(topic, np.zeros(0, np.int64))
+            if u.size == 0:
+                if expected > 0:
+                    missing[topic] = max(missing.get(topic, 0), expected)
+                    reasons.append(f"no messages on {topic} ({expected} samples expected)")
+                continue
+            if period:
+                q, r = np.divmod(u, period)
+                good = (r == 0) & (q >= 0) & (q < expected)
+                have = q[good]
+                off = int(np.count_nonzero(~good))
+            else:
+                have, off = u, 0
+            absent = expected - int(have.size)
+            if off:
+                reasons.append(
+                    f"{topic} has {off} message(s) whose stamps are not one of the "
+                    f"{expected} samples 0, h, ..., {expected - 1} h (h = {period} ns)")
+            if absent <= 0:
+                continue
+            counted = absent
+            note = ""
+            if realtime and topic == topics.MEASUREMENT:
+                counted = max(0, absent - dropped)
+                note = (f", {min(dropped, absent)} of them dropped on purpose by the plant "
+                        f"(dropped_samples {dropped}): {counted} lost")
+            elif realtime and topic in ANSWER_TOPICS:
+                counted = 0     # real time: answers to measurements may be skipped
+            if counted <= 0:
+                continue
+            missing[topic] = max(missing.get(topic, 0), counted)
+            first = ""
+            if period:
+                gaps = np.setdiff1d(np.arange(expected, dtype=np.int64), have,
+                                    assume_unique=True)
+                if gaps.size:
+                    k = int(gaps[0])
+                    first = f"; first missing: sample {k}, t = {k * period / 1e9:g} s"
+            reasons.append(f"{topic} misses {absent} of {expected} samples{note}{first}")
+    return Completeness(path=str(path), complete=not reasons, reasons=reasons,
+                        missing=missing, end_state=end_state, samples_expected=expected,
+                        ended_early=ended_early, end_reason=end_reason, mode=mode,
+                        dropped_samples=dropped, mark=mark)
+
+
+def bag_completeness(path: Any) -> Completeness:
+    """Check that a bag holds its whole run.
+
+    Parameters
+    ----------
+    path : str or path-like
+        A bag of the node stack or of the in-process simulation.
+
+    Returns
+    -------
+    Completeness
+        ``complete`` with the ``reasons`` it is not, the ``missing`` samples per topic,
+        the end state and whether the run ``ended_early``.
+
+    Raises
+    ------
+    bagio.BagError
+        If the bag cannot be read at all.
+
+    Notes
+    -----
+    The rules, merged (a problem found by either makes the bag incomplete):
+
+    1. The recorder's mark in the metadata ``custom_data``: ``r2r.complete`` ("true" or
+       "false"), ``r2r.incomplete_reason`` (text), ``r2r.missing`` (JSON topic ->
+       missing samples) and ``r2r.end_status`` (JSON of the plant's final status, or
+       "").  "false" is a problem with the recorder's reason and counts; the final
+       status it names is taken as the run's end.  "true" stands for an end-of-run
+       status the bag may lack (the writer knew the run was whole), but not for
+       missing samples.  A "true" left in a bag rebuilt by ``recover_bag`` is ignored.
+    2. The content.  The last ``/r2r/status`` (or the mark's) must be an end state,
+       ``finished`` or ``ended``.  Every signal topic (``topics.SIGNAL_TOPICS``) must
+       hold the stamps 0, h, ..., (samples - 1) h, h = 1 / ``loop.rate_hz`` in
+       integer ns, ``samples`` from the end status (without one: the planned
+       ``loop.duration * loop.rate_hz + 1``, or the highest sample seen + 1).
+       Messages at other stamps are a problem too; repeated stamps count once.
+
+    Real time (``loop.mode: realtime``) is judged leniently, because samples may be
+    lost on purpose or legitimately: the measurements may miss up to the
+    ``dropped_samples`` of the end status (the plant's fault injection), and
+    ``/r2r/command``, ``/r2r/disturbance_estimate`` and ``/r2r/controller/internals``,
+    which answer the measurements, are not counted at all (unless they have no message
+    at all).  Only ``/r2r/truth`` and the measurements beyond ``dropped_samples`` are
+    counted there.
+
+    A status ``ended`` (with any reason, e.g. ``interrupted`` after Ctrl-C) means the
+    run ended early: with all its samples the bag is complete, with ``ended_early``
+    True and its ``end_reason``.  ``finished`` is the normal end.
+    """
+    summary = bagio.bag_summary(path)
+    present = [t for t in topics.SIGNAL_TOPICS if summary["topics"].get(t, {}).get("count")]
+    data = bagio.read_bag(path, present) if present else {}
+    statuses, problem = _read_statuses(path, summary)
+    return _completeness(path, summary, {t: d.stamp_ns for t, d in data.items()}, statuses,
+                         problem)
+
+
+def write_result_bag(result: SimulationResult, path: str, *, storage: str = "mcap",
+                     custom_data: Optional[Mapping[str, str]] = None) -> str:
+    """Write an in-process run as a bag with the node stack's topics and layouts.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The run (every sample of every topic is written).
+    path : str
+        Bag directory to create (must not exist).
+    storage : {"mcap", "sqlite3"}
+        Storage plugin.
+    custom_data : mapping of str to str, optional
+        More metadata ``custom_data`` entries; they override the defaults.
+
+    Returns
+    -------
+    str
+        ``path``.
+
+    Notes
+    -----
+    The bag ends with the end-of-run ``/r2r/status`` (``finished``, or ``ended`` with
+    ``result.end_reason``) and carries the completeness mark of a writer that has the
+    whole run: ``r2r.complete`` "true", ``r2r.missing`` "{}" and ``r2r.end_status``
+    (see :func:`bag_completeness`).
+    """
     params = result.params
     period_ns = PlantConfig.from_flat(params).period_ns
     divider = int(params["plant.clock_divider"])
     meas, truth, est, ctrl = result.measurement, result.truth, result.estimate, result.control
     n = len(meas["t"])
+    state = "ended" if result.end_reason else "finished"
+    status = {"state": state, "step": n - 1, "t": float(meas["t"][-1]), "samples": n,
+              "reason": result.end_reason or "", "mode": "in-process"}
+    custom = {bagio.CUSTOM_KEY_COMPLETE: "true", bagio.CUSTOM_KEY_INCOMPLETE_REASON: "",
+              bagio.CUSTOM_KEY_MISSING: "{}",
+              bagio.CUSTOM_KEY_END_STATUS: json.dumps(status), **dict(custom_data or {})}
     with bagio.BagWriter(path, storage=storage, run_parameters=params,
-                         description="r2r_control in-process simulation") as bag:
+                         description="r2r_control in-process simulation",
+                         custom_data=custom) as bag:
         for topic, msgtype in topics.RECORDED_TOPICS.items():
             bag.add_topic(topic, msgtype, latched=topic in topics.LATCHED_TOPICS)
         m_cols = [meas[c] for c in MEASUREMENT_LABELS]
@@ -58,9 +416,6 @@ def write_result_bag(result: SimulationResult, path: str, *, storage: str = "mca
                                   effort=(mu[k], mr[k]))
             bag.write_joint_state(topics.INTERNALS, stamp, INTERNAL_LABELS,
                                   effort=[c[k] for c in i_cols])
-        state = "ended" if result.end_reason else "finished"
-        status = {"state": state, "step": n - 1, "t": float(meas["t"][-1]), "samples": n,
-                  "reason": result.end_reason or "", "mode": "in-process"}
         bag.write_string(topics.STATUS, (n - 1) * period_ns, json.dumps(status))
     return path
 
@@ -77,18 +432,39 @@ def _align(data: bagio.TopicData, stamps: np.ndarray, field: str) -> np.ndarray:
     return out
 
 
-def load_run(path: str, *, require_truth: bool = True) -> SimulationResult:
+def load_run(path: str, *, require_truth: bool = True, allow_incomplete: bool = True,
+             warn: Optional[Callable[[str], None]] = _stderr) -> SimulationResult:
     """Read a run's bag (node stack or in-process) into a :class:`SimulationResult`.
 
-    Rows are the samples of ``/r2r/measurement``; the other topics are aligned on its
-    stamps (NaN where a sample is missing).  ``summary`` holds the metrics of
-    :func:`r2r_control.core.metrics.summarize` plus ``missing_samples`` per topic.
+    Parameters
+    ----------
+    path : str
+        Bag directory (or ``.mcap``/``.db3`` file).
+    require_truth : bool
+        Read ``/r2r/truth`` (and compute the metrics); refuse a bag without it.
+    allow_incomplete : bool
+        Return an incomplete bag's run (default, for library callers; the warnings
+        say it is incomplete).  False: raise :class:`IncompleteBag` instead.
+    warn : callable or None
+        Receives one ``WARNING: bag <path> is INCOMPLETE: <reason>`` line per problem
+        of an incomplete bag (default: printed on stderr); None: silent.
+
+    Returns
+    -------
+    SimulationResult
+        Rows are the samples of ``/r2r/measurement``; the other topics are aligned on
+        its stamps (NaN where a sample is missing).  ``summary`` holds the metrics of
+        :func:`r2r_control.core.metrics.summarize` plus ``missing_samples`` per topic
+        (relative to the measurements).  ``completeness`` (an attribute) is the
+        :class:`Completeness` of the bag (:func:`bag_completeness`), and
+        ``end_reason`` the reason of an ``ended`` end-of-run status.
 
     Raises
     ------
     bagio.BagError
         If the bag cannot be read; :class:`MissingTopic` (a BagError) naming the topic if
-        one that the analysis needs is absent.
+        one that the analysis needs is absent; :class:`IncompleteBag` (a BagError) for an
+        incomplete bag when ``allow_incomplete`` is False.
     """
     needed = [topics.MEASUREMENT, topics.COMMAND, topics.INTERNALS, topics.ESTIMATE]
     if require_truth:
@@ -99,7 +475,19 @@ def load_run(path: str, *, require_truth: bool = True) -> SimulationResult:
         have = ", ".join(t for t, v in summary["topics"].items() if v.get("count")) or "none"
         raise MissingTopic(path, f"no messages on {', '.join(missing)} (the analysis needs "
                                  f"them); the bag has: {have}")
-    data = bagio.read_bag(path, needed)
+    # every signal topic present is read once, for the run and for the completeness
+    present = [t for t in topics.SIGNAL_TOPICS
+               if t in needed or summary["topics"].get(t, {}).get("count", 0)]
+    data = bagio.read_bag(path, present)
+    statuses, status_problem = _read_statuses(path, summary)
+    completeness = _completeness(path, summary, {t: d.stamp_ns for t, d in data.items()},
+                                 statuses, status_problem)
+    if not completeness.complete and not allow_incomplete:
+        raise IncompleteBag(path, "INCOMPLETE: " + "; ".join(completeness.reasons),
+                            completeness)
+    if warn is not None:
+        for line in completeness.warnings():
+            warn(line)
     m = data[topics.MEASUREMENT]
     stamps = m.stamp_ns
     meas = {"t": m.stamp.copy(), "tension": m.effort[:, 2].copy(),
@@ -127,24 +515,13 @@ def load_run(path: str, *, require_truth: bool = True) -> SimulationResult:
     if require_truth:
         truth = {"t": meas["t"].copy(), **labeled(topics.TRUTH, topics.TRUTH_LABELS)}
         truth = {k: truth[k] for k in TRUTH_LABELS}
-    try:
-        params = bagio.read_run_parameters(path)
-    except bagio.BagError:
-        params = {}
-    end_reason = None
-    try:
-        statuses = bagio.read_strings(path, topics.STATUS)
-        if statuses:
-            last = json.loads(statuses[-1][1])
-            if last.get("state") == "ended":
-                end_reason = last.get("reason") or "ended"
-    except (bagio.BagError, ValueError):
-        pass
+    params = summary.get("parameters") or {}
     result = SimulationResult(params=params, measurement=meas, truth=truth, estimate=est,
-                              control=control, end_reason=end_reason)
+                              control=control, end_reason=completeness.end_reason)
     missing_samples = {t: int(len(stamps) - len(data[t])) for t in needed}
     if require_truth:
         result.summary = summarize(result)
     result.summary["missing_samples"] = missing_samples
     result.summary["bag"] = str(path)
+    result.completeness = completeness
     return result

@@ -193,6 +193,13 @@ _READABLE_TYPES = (JOINT_STATE, CLOCK)
 CUSTOM_KEY_PARAMETERS = "r2r.run_parameters"
 CUSTOM_KEY_DESCRIPTION = "r2r.description"
 CUSTOM_KEY_RECOVERED = "r2r.recovered"
+#: The recorder's completeness mark (see ``analysis.bag_completeness``): ``r2r.complete``
+#: "true"/"false", ``r2r.incomplete_reason`` text, ``r2r.missing`` JSON object topic ->
+#: missing samples, ``r2r.end_status`` JSON of the plant's final status (or "").
+CUSTOM_KEY_COMPLETE = "r2r.complete"
+CUSTOM_KEY_INCOMPLETE_REASON = "r2r.incomplete_reason"
+CUSTOM_KEY_MISSING = "r2r.missing"
+CUSTOM_KEY_END_STATUS = "r2r.end_status"
 
 # RMW_DURATION_INFINITE (INT64_MAX ns) as rosbag2 writes it: {sec: 9223372036, nsec: 854775807}.
 _INFINITE = QosTime(9223372036, 854775807)
@@ -398,6 +405,10 @@ class BagWriter:
     compress : bool
         MCAP only: zstd-compress every chunk (storage-level compression, read
         natively by ``ros2 bag``; ``metadata.yaml`` says no compression).
+    custom_data : mapping of str to str, optional
+        More metadata ``custom_data`` entries (e.g. the completeness mark
+        ``r2r.complete``); :meth:`set_custom_data` adds or changes one until
+        :meth:`close`.
 
     Raises
     ------
@@ -424,6 +435,7 @@ class BagWriter:
         description: str = "",
         flush_interval_s: Optional[float] = 1.0,
         compress: bool = False,
+        custom_data: Optional[Mapping[str, str]] = None,
     ) -> None:
         path = Path(path)
         if storage not in _STORAGE_PLUGINS:
@@ -452,6 +464,8 @@ class BagWriter:
             self._writer.set_custom_data(CUSTOM_KEY_PARAMETERS, _dump_parameters(params))
         if description:
             self._writer.set_custom_data(CUSTOM_KEY_DESCRIPTION, str(description))
+        for key, value in (custom_data or {}).items():
+            self.set_custom_data(key, value)
         if compress:
             self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         try:
@@ -482,6 +496,23 @@ class BagWriter:
     def closed(self) -> bool:
         """Whether :meth:`close` has been called."""
         return self._closed
+
+    def set_custom_data(self, key: str, value: str) -> None:
+        """Set one metadata ``custom_data`` entry (written by :meth:`close`).
+
+        Raises
+        ------
+        TypeError
+            If ``key`` or ``value`` is not a str.
+        RuntimeError
+            If the bag is closed already.
+        """
+        if not isinstance(key, str) or not isinstance(value, str):
+            raise TypeError(f"custom_data needs str keys and values, got {key!r}: {value!r}")
+        with self._lock:
+            if self._closed:
+                raise RuntimeError(f"bag {self.path} is closed: custom_data cannot change")
+            self._writer.set_custom_data(key, value)
 
     @property
     def message_count(self) -> int:

@@ -3,7 +3,7 @@
 Usage::
 
     python -m r2r_control.report BAG [BAG ...] --output DIR [--transient 0.5]
-                                 [--labels a,b,c] [--force]
+                                 [--labels a,b,c] [--force] [--allow-incomplete]
     ros2 run r2r_control report bags/paper_X/smc_sat bags/paper_X/hgdob \\
         bags/paper_X/fuzzy --output bags/paper_X/report
 
@@ -33,9 +33,20 @@ Memory: one bag is held at full resolution at a time (``load_run``'s numpy array
 about 40 float64 columns per sample); after its metrics are computed only the
 decimated plot series are kept.
 
+Incomplete bags (:func:`~r2r_control.analysis.bag_completeness`: samples missing on a
+signal topic, no end-of-run status, or the recorder's mark ``r2r.complete: false``) are
+never analysed silently: every problem is one ``WARNING: bag <path> is INCOMPLETE: ...``
+line on stderr, and every run's row in ``metrics.json`` has ``complete`` (also when
+true), ``missing`` (topic -> missing samples), ``incomplete_reasons``, ``ended_early``
+and ``end_reason`` (a run that ``ended`` early, e.g. ``interrupted``, with all its
+samples is complete).  The metrics that need the whole run from its set-point change on
+(``tension_step``, ``settling_band``, ``settling_time``, ``overshoot_pct``) are null for
+an incomplete run or one whose data do not start at t = 0, never 0.
+
 Exit status: 0 on success; 2 for a bag that cannot be read (the message names the bag
 and the problem, e.g. the missing topic), bad arguments, or an output folder that is
-not empty (nothing is overwritten without ``--force``).
+not empty (nothing is overwritten without ``--force``); 3 when a bag is incomplete (the
+figures and metrics are written all the same), unless ``--allow-incomplete`` (then 0).
 """
 
 from __future__ import annotations
@@ -217,7 +228,11 @@ def run_metrics(result: Any, transient: float = 0.5) -> Dict[str, Any]:
         * ``tension_step`` (N, :func:`tension_step`), ``settling_band`` (N,
           :func:`settling_band`), ``settling_time`` (s, :func:`settling_time` of
           T - T_ref over the whole run), ``overshoot_pct`` (% of the step,
-          :func:`overshoot`; NaN for a run that starts on the set point);
+          :func:`overshoot`; NaN for a run that starts on the set point); all four
+          NaN when the run does not cover its start (first sample not at t = 0, or
+          T / T_ref unknown there), has fewer than 2 samples, or is incomplete
+          (``result.completeness.complete`` False): a settling time of 0 or an
+          overshoot from a wrong start would be wrong, not small;
         * ``line_speed_rms``, ``line_speed_peak`` (m/s): omega_r r_r - v_ref;
         * ``d_T_err_rms`` (N/s), ``d_u_err_rms``, ``d_r_err_rms`` (rad/s^2): estimate
           minus true lumped disturbance (for ``observer.type`` none: the RMS of the
@@ -225,8 +240,12 @@ def run_metrics(result: Any, transient: float = 0.5) -> Dict[str, Any]:
         * ``torque_u_rms``, ``torque_r_rms`` (N m); ``torque_u_tv``, ``torque_r_tv``
           (N m/s: total variation sum|M[k+1] - M[k]| per second after the transient, as
           in :func:`~r2r_control.core.metrics.summarize`) and ``torque_u_tv_total``,
-          ``torque_r_tv_total`` (N m, the sum itself);
+          ``torque_r_tv_total`` (N m, the sum itself; NaN with fewer than 2 samples
+          after the transient);
         * ``samples``, ``duration`` (s), ``end_reason``, ``missing_samples``;
+        * with ``result.completeness`` (set by ``load_run``): ``complete``,
+          ``missing``, ``incomplete_reasons``, ``ended_early``, ``end_reason``,
+          ``samples_expected`` (:meth:`~r2r_control.analysis.Completeness.fields`);
         * ``params``: the run's key parameters (:data:`KEY_PARAMS` and every
           ``plant.mismatch.*``; None where the bag has no run parameters).
     """
@@ -234,9 +253,22 @@ def run_metrics(result: Any, transient: float = 0.5) -> Dict[str, Any]:
     t = result.measurement["t"]
     tension = result.truth["tension"]
     ref = result.control["tension_ref"]
-    step = tension_step(tension, ref)
-    band = settling_band(step)
+    completeness = getattr(result, "completeness", None)
+    whole = completeness is None or bool(completeness.complete)
+    covers_start = (t.size > 1 and float(t[0]) == 0.0 and bool(np.isfinite(tension[0]))
+                    and bool(np.isfinite(ref[0])))
+    nan = float("nan")
+    if whole and covers_start:
+        step = tension_step(tension, ref)
+        band = settling_band(step)
+        settle = settling_time(t, tension - ref, band)
+        over = overshoot(tension, ref, step)
+    else:
+        step = band = settle = over = nan
     sel = t >= transient
+
+    def tv_total(x: np.ndarray) -> float:
+        return total_variation(x[sel]) if int(np.count_nonzero(sel)) > 1 else nan
     out: Dict[str, Any] = {
         "samples": s["samples"],
         "duration": s["duration"],
@@ -246,8 +278,8 @@ def run_metrics(result: Any, transient: float = 0.5) -> Dict[str, Any]:
         "tension_peak": s["tension_peak"],
         "tension_step": step,
         "settling_band": band,
-        "settling_time": settling_time(t, tension - ref, band),
-        "overshoot_pct": overshoot(tension, ref, step),
+        "settling_time": settle,
+        "overshoot_pct": over,
         "line_speed_rms": s["line_speed_rms"],
         "line_speed_peak": s["line_speed_peak"],
         "d_T_err_rms": s["d_T_err_rms"],
@@ -257,11 +289,13 @@ def run_metrics(result: Any, transient: float = 0.5) -> Dict[str, Any]:
         "torque_r_rms": s["torque_r_rms"],
         "torque_u_tv": s["torque_u_tv"],
         "torque_r_tv": s["torque_r_tv"],
-        "torque_u_tv_total": total_variation(result.control["torque_u"][sel]),
-        "torque_r_tv_total": total_variation(result.control["torque_r"][sel]),
+        "torque_u_tv_total": tv_total(result.control["torque_u"]),
+        "torque_r_tv_total": tv_total(result.control["torque_r"]),
         "missing_samples": dict(result.summary.get("missing_samples", {})),
         "params": _params_row(result.params or {}),
     }
+    if completeness is not None:
+        out.update(completeness.fields())
     return out
 
 
@@ -546,6 +580,18 @@ MD_PARAMS = (("controller.switching", "switching"), ("observer.type", "observer"
              ("plant.mismatch.modulus_scale", "E scale"), ("plant.noise.seed", "seed"))
 
 
+def _stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+def _completeness_cell(row: Dict[str, Any]) -> str:
+    if "complete" not in row:
+        return "-"
+    if not row["complete"]:
+        return f"NO ({len(row.get('incomplete_reasons') or [])} problems, see metrics.json)"
+    return "yes" + (f" (ended early: {row.get('end_reason')})" if row.get("ended_early") else "")
+
+
 def _fmt(value: Any) -> str:
     if value is None:
         return "-"
@@ -564,12 +610,13 @@ def metrics_markdown(rows: Dict[str, Dict[str, Any]], transient: float) -> str:
     for label, row in rows.items():
         lines.append("| " + " | ".join([label] + [_fmt(row.get(k)) for k, _ in MD_COLUMNS]) + " |")
     lines += ["", "## Key parameters", ""]
-    head = ["run"] + [h for _, h in MD_PARAMS] + ["bag"]
+    head = ["run"] + [h for _, h in MD_PARAMS] + ["bag", "complete"]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for label, row in rows.items():
         p = row.get("params", {})
         lines.append("| " + " | ".join([label] + [_fmt(p.get(k)) for k, _ in MD_PARAMS]
-                                       + [str(row.get("bag", ""))]) + " |")
+                                       + [str(row.get("bag", "")), _completeness_cell(row)])
+                     + " |")
     band = ", ".join(f"{label}: {_fmt(r.get('settling_band'))} N" for label, r in rows.items())
     lines += ["", "## Definitions", "",
               "* Tracking errors use the true plant state (`/r2r/truth`): "
@@ -577,7 +624,8 @@ def metrics_markdown(rows: Dict[str, Dict[str, Any]], transient: float) -> str:
               f"{transient:g} s (RMS = sqrt(mean(e^2)), peak = max |e|).",
               f"* settling: first time after which |T - T_d| stays within the band "
               f"max({SETTLING_FRACTION:g} x |T_d(0) - T(0)|, {SETTLING_MIN:g} N) until the end "
-              f"of the run, measured from t = 0 over the whole run (n/a: never settles). "
+              f"of the run, measured from t = 0 over the whole run (n/a: never settles, or "
+              f"the bag is incomplete or does not start at t = 0). "
               f"Band per run: {band}.",
               "* overshoot: max over the run of (T - T_d) beyond the set point in the direction "
               "of the initial step, in % of the step |T_d(0) - T(0)| (n/a: the run starts on "
@@ -630,7 +678,8 @@ def _check_output(output: str, force: bool, strict: bool) -> None:
 def report(bags: Sequence[str], output: str, labels: Optional[Sequence[str]] = None,
            transient: float = 0.5, *, force: bool = False, max_points: int = MAX_POINTS,
            figures: bool = True,
-           log: Optional[Callable[[str], None]] = print) -> Dict[str, Dict[str, Any]]:
+           log: Optional[Callable[[str], None]] = print,
+           warn: Optional[Callable[[str], None]] = _stderr) -> Dict[str, Dict[str, Any]]:
     """Write the figures and the metrics of ``bags`` into ``output``.
 
     Parameters
@@ -654,12 +703,17 @@ def report(bags: Sequence[str], output: str, labels: Optional[Sequence[str]] = N
         Draw the figures (False: metrics only, much faster).
     log : callable or None
         Progress messages (one line per bag: name, samples, seconds taken).
+    warn : callable or None
+        The ``WARNING: bag <path> is INCOMPLETE: ...`` lines of incomplete bags, one
+        per problem (default: printed on stderr; see
+        :func:`~r2r_control.analysis.load_run`).
 
     Returns
     -------
     dict
         ``{label: metrics row}`` (:func:`run_metrics` plus ``bag``), as in
-        ``metrics.json`` (where NaN is written as null).
+        ``metrics.json`` (where NaN is written as null).  Every row has ``complete``;
+        an incomplete bag is reported, not refused (the command line exits 3).
 
     Raises
     ------
@@ -692,7 +746,7 @@ def report(bags: Sequence[str], output: str, labels: Optional[Sequence[str]] = N
     same = {k: True for k in ("d_T", "d_u", "d_r", "tension_ref", "line_speed_ref")}
     for i, (bag, label) in enumerate(zip(bags, labels)):
         t0 = time.perf_counter()
-        result = load_run(bag)
+        result = load_run(bag, warn=warn)
         t_load = time.perf_counter() - t0
         row = run_metrics(result, transient)
         row["bag"] = bag
@@ -709,8 +763,11 @@ def report(bags: Sequence[str], output: str, labels: Optional[Sequence[str]] = N
             runs.append(_Run(label, result, transient, max_points))
         n = len(result.measurement["t"])
         del result, full           # keep one bag at full resolution at a time
+        state = "" if row.get("complete", True) else ", INCOMPLETE"
+        if row.get("ended_early"):
+            state += f", ended early: {row['end_reason']}"
         say(f"report: [{i + 1}/{len(bags)}] {label}: {bag}: {n} samples "
-            f"({row['duration']:.3g} s of run), read in {t_load:.2f} s, "
+            f"({row['duration']:.3g} s of run{state}), read in {t_load:.2f} s, "
             f"{time.perf_counter() - t0:.2f} s with the metrics")
 
     os.makedirs(output, exist_ok=True)
@@ -745,20 +802,31 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                         help=f"most points per drawn line (default {MAX_POINTS})")
     parser.add_argument("--force", action="store_true",
                         help="write into a non-empty output folder, overwriting an earlier report")
+    parser.add_argument("--allow-incomplete", action="store_true",
+                        help="exit 0 for incomplete bags (still warned about and marked "
+                             "complete: false in metrics.json); default: exit 3")
     args = parser.parse_args(argv)
     labels = None
     if args.labels is not None:
         labels = [x.strip() for x in args.labels.split(",")]
     try:
         _check_output(args.output, args.force, strict=True)
-        report(args.bags, args.output, labels, args.transient, force=args.force,
-               max_points=args.max_points)
+        rows = report(args.bags, args.output, labels, args.transient, force=args.force,
+                      max_points=args.max_points)
     except bagio.BagError as exc:
         print(f"report: {exc}", file=sys.stderr)
         return 2
     except (FileExistsError, ValueError) as exc:
         print(f"report: {exc}", file=sys.stderr)
         return 2
+    incomplete = [label for label, row in rows.items() if not row.get("complete", True)]
+    if incomplete:
+        what = (f"report: {len(incomplete)} of {len(rows)} bags INCOMPLETE "
+                f"({', '.join(incomplete)}): their metrics cover only what the bag holds")
+        if not args.allow_incomplete:
+            print(f"{what}; exit 3 (pass --allow-incomplete to accept them)", file=sys.stderr)
+            return 3
+        print(f"{what}; accepted (--allow-incomplete)", file=sys.stderr)
     return 0
 
 
