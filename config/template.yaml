@@ -49,6 +49,10 @@
     loop.mode: "lockstep"
     # At the end of a run, the plant, observer and controller exit once every reader (the recorder) has acknowledged every message they published, but at most this long after the end (a stopped or dead reader). [s] Allowed: [0, 3600] s. Fixed for a run.
     loop.linger_timeout: 5.0
+    # Once a node says it is shutting down (or got SIGINT/SIGTERM and has stopped its run), it exits within this long, with its status, even if its teardown hangs. [s] Allowed: [0.1, 3600] s. Fixed for a run.
+    loop.teardown_timeout: 3.0
+    # Samples each producer keeps of every signal topic it publishes, to answer the recorder's repair requests for samples DDS did not deliver (60 s at 1 kHz). Allowed: [100, 1e+08]. Fixed for a run.
+    loop.history_depth: 60000
     # 0: normal scheduling. 1-98: the plant, observer and controller processes run every thread under SCHED_FIFO at this priority (what a real drive does; needs root, CAP_SYS_NICE or an rtprio limit, otherwise a warning and normal scheduling). The recorder runs one priority lower: whenever the loop waits, before any normal process. Measured: late commands at 1 kHz 2-17 % -> 0.4-0.85 %. Allowed: [0, 98]. Fixed for a run.
     loop.realtime_priority: 0
     # ---- plant -----------------------------------------------------------------
@@ -80,6 +84,10 @@
     plant.wait_for_subscribers: 2
     # Lockstep: also wait until at least one recorder has announced itself ready on /r2r/recorder/status, and for one more /r2r/measurement subscriber per ready recorder, before the first sample (false: start without a recorder). Allowed: any. Fixed for a run.
     plant.wait_for_recorder: true
+    # Lockstep: the run ends (state 'ended', exit 3) when no command has arrived for this long (wall time the plant itself was running) and the controller's /r2r/command publisher has lost its DDS liveliness or left the graph. [s] Allowed: [0.5, 3600] s.
+    plant.peer_timeout: 10.0
+    # Lockstep: the run ends (state 'ended', exit 3) when no command for the current sample arrives for this long, even though a live controller exists. [s] Allowed: [1, 86400] s.
+    plant.command_wait_timeout: 300.0
     # Lockstep: re-publish the current sample when no command for it arrived within this wall-clock time (lost message or late joiner). [s] Allowed: [0.001, 3600] s.
     plant.resend_period: 1.0
     # Real time: a torque command older than this is stale and the drives get zero torque. [s] Allowed: (0, 3600] s.
@@ -197,8 +205,18 @@
     safety.max_roll_speed: 500.0
     # A measured tension below this is impossible (beyond load-cell noise): refused. [N] Allowed: [-1e+06, 0] N.
     safety.min_tension: -5.0
-    # Real time: with no measurement for this long (wall clock) the controller commands its safe action and says so; it resumes when measurements return. [s] Allowed: (0, 3600] s.
+    # Real time: with no measurement for this long (wall clock) the controller commands its safe action and says so; it resumes when measurements return. A jump of the measurement stamps by more than this starts a bumpless resume (safety.resume_*). [s] Allowed: (0, 3600] s.
     safety.measurement_timeout: 0.1
+    # Resume after a gap in the data (real time: the controller stalled, or its measurements were lost or stale): the tension set point restarts from the measured tension and moves to the scheduled one at most this fast. [N/s] Allowed: (0, 1e+06] N/s.
+    safety.resume_tension_rate: 100.0
+    # Resume after a gap: the tension set point is never more than this ahead of the measured tension, so a slack web is taken up, and starts to carry tension, at a bounded rate (about resume_tension_rate + controller.k_T2 times this, in N/s). [N] Allowed: (0, 1e+06] N.
+    safety.resume_tension_band: 10.0
+    # Resume after a gap: each torque command differs from the previous one (the first from the applied torque the measurement carries) by at most this times the sample period, until the set point has caught up and no torque is limited. [N m/s] Allowed: (0, 1e+06] N m/s.
+    safety.resume_torque_rate: 1000.0
+    # Resume after a gap: the slack detector re-arms once the web carries tension again; a web that does not within this long (sample time) is taken as broken (safe action). [s] Allowed: (0, 3600] s.
+    safety.resume_takeup_time: 5.0
+    # Resume after a gap: the disturbance estimates, left out until the set point has caught up and the web is taut, are faded back in linearly over this long. [s] Allowed: [0, 3600] s.
+    safety.resume_fade_time: 0.1
     # ---- recorder --------------------------------------------------------------
     # Folder of the bag to write; must not exist. Empty: bags/run_<UTC time>. Allowed: any. Fixed for a run.
     recorder.bag_path: ""
@@ -208,3 +226,9 @@
     recorder.wait_for_topics: "/r2r/command,/r2r/disturbance_estimate,/r2r/controller/internals,/r2r/truth"
     # After the plant reports the end of the run, the recorder closes the bag once every measurement is in and the other nodes have left (they leave when the recorder has acknowledged all they sent, see loop.linger_timeout), or at the latest after this long (wall clock). Keep it above loop.linger_timeout. [s] Allowed: (0, 3600] s. Fixed for a run.
     recorder.finish_timeout: 10.0
+    # The plant counts as gone (bag closed, marked incomplete, exit 3) only when its /r2r/status liveliness is lost (or it left the graph) and no measurement has arrived for this long of the recorder's own running time (a stalled recorder does not count its stall). [s] Allowed: [0.5, 3600] s. Fixed for a run.
+    recorder.producer_timeout: 3.0
+    # How long the recorder waits for the producers to answer a request for samples missing from the bag (samples DDS did not deliver). [s] Allowed: [0.1, 3600] s. Fixed for a run.
+    recorder.repair_timeout: 3.0
+    # On SIGINT/SIGTERM, how long the recorder waits for the plant's final status (under ros2 launch every node is interrupted at once) before it closes the bag. [s] Allowed: [0, 60] s. Fixed for a run.
+    recorder.interrupt_grace: 1.5

@@ -221,6 +221,14 @@ LOOP_PARAMS: Tuple[ParamSpec, ...] = (
        "At the end of a run, the plant, observer and controller exit once every reader "
        "(the recorder) has acknowledged every message they published, but at most this "
        "long after the end (a stopped or dead reader).", 0.0, 3600.0),
+    _d("loop.teardown_timeout", 3.0, "s",
+       "Once a node says it is shutting down (or got SIGINT/SIGTERM and has stopped its "
+       "run), it exits within this long, with its status, even if its teardown hangs.",
+       0.1, 3600.0),
+    ParamSpec("loop.history_depth", INTEGER, 60000, "",
+              "Samples each producer keeps of every signal topic it publishes, to answer the "
+              "recorder's repair requests for samples DDS did not deliver (60 s at 1 kHz).",
+              100, 100000000),
     ParamSpec("loop.realtime_priority", INTEGER, 0, "",
               "0: normal scheduling. 1-98: the plant, observer and controller processes run "
               "every thread under SCHED_FIFO at this priority (what a real drive does; needs "
@@ -269,6 +277,14 @@ PLANT_PARAMS: Tuple[ParamSpec, ...] = (
               "Lockstep: also wait until at least one recorder has announced itself ready on "
               "/r2r/recorder/status, and for one more /r2r/measurement subscriber per ready "
               "recorder, before the first sample (false: start without a recorder)."),
+    _d("plant.peer_timeout", 10.0, "s",
+       "Lockstep: the run ends (state 'ended', exit 3) when no command has arrived for this "
+       "long (wall time the plant itself was running) and the controller's /r2r/command "
+       "publisher has lost its DDS liveliness or left the graph.", 0.5, 3600.0, runtime=True),
+    _d("plant.command_wait_timeout", 300.0, "s",
+       "Lockstep: the run ends (state 'ended', exit 3) when no command for the current "
+       "sample arrives for this long, even though a live controller exists.", 1.0, 86400.0,
+       runtime=True),
     _d("plant.resend_period", 1.0, "s",
        "Lockstep: re-publish the current sample when no command for it arrived within this "
        "wall-clock time (lost message or late joiner).", 0.001, 3600.0, runtime=True),
@@ -422,8 +438,32 @@ SAFETY_PARAMS: Tuple[ParamSpec, ...] = (
        -1e6, 0.0, runtime=True),
     _d("safety.measurement_timeout", 0.1, "s",
        "Real time: with no measurement for this long (wall clock) the controller commands its "
-       "safe action and says so; it resumes when measurements return.", 0.0, 3600.0,
+       "safe action and says so; it resumes when measurements return. A jump of the "
+       "measurement stamps by more than this starts a bumpless resume "
+       "(safety.resume_*).", 0.0, 3600.0, positive=True, runtime=True),
+    _d("safety.resume_tension_rate", 100.0, "N/s",
+       "Resume after a gap in the data (real time: the controller stalled, or its "
+       "measurements were lost or stale): the tension set point restarts from the measured "
+       "tension and moves to the scheduled one at most this fast.", 0.0, 1e6, positive=True,
+       runtime=True),
+    _d("safety.resume_tension_band", 10.0, "N",
+       "Resume after a gap: the tension set point is never more than this ahead of the "
+       "measured tension, so a slack web is taken up, and starts to carry tension, at a "
+       "bounded rate (about resume_tension_rate + controller.k_T2 times this, in N/s).",
+       0.0, 1e6, positive=True, runtime=True),
+    _d("safety.resume_torque_rate", 1000.0, "N m/s",
+       "Resume after a gap: each torque command differs from the previous one (the first "
+       "from the applied torque the measurement carries) by at most this times the sample "
+       "period, until the set point has caught up and no torque is limited.", 0.0, 1e6,
        positive=True, runtime=True),
+    _d("safety.resume_takeup_time", 5.0, "s",
+       "Resume after a gap: the slack detector re-arms once the web carries tension again; "
+       "a web that does not within this long (sample time) is taken as broken (safe "
+       "action).", 0.0, 3600.0, positive=True, runtime=True),
+    _d("safety.resume_fade_time", 0.1, "s",
+       "Resume after a gap: the disturbance estimates, left out until the set point has "
+       "caught up and the web is taut, are faded back in linearly over this long.",
+       0.0, 3600.0, runtime=True),
 )
 
 RECORDER_PARAMS: Tuple[ParamSpec, ...] = (
@@ -442,6 +482,18 @@ RECORDER_PARAMS: Tuple[ParamSpec, ...] = (
        "measurement is in and the other nodes have left (they leave when the recorder has "
        "acknowledged all they sent, see loop.linger_timeout), or at the latest after this "
        "long (wall clock). Keep it above loop.linger_timeout.", 0.0, 3600.0, positive=True),
+    _d("recorder.producer_timeout", 3.0, "s",
+       "The plant counts as gone (bag closed, marked incomplete, exit 3) only when its "
+       "/r2r/status liveliness is lost (or it left the graph) and no measurement has "
+       "arrived for this long of the recorder's own running time (a stalled recorder does "
+       "not count its stall).", 0.5, 3600.0),
+    _d("recorder.repair_timeout", 3.0, "s",
+       "How long the recorder waits for the producers to answer a request for samples "
+       "missing from the bag (samples DDS did not deliver).", 0.1, 3600.0),
+    _d("recorder.interrupt_grace", 1.5, "s",
+       "On SIGINT/SIGTERM, how long the recorder waits for the plant's final status "
+       "(under ros2 launch every node is interrupted at once) before it closes the bag.",
+       0.0, 60.0),
 )
 
 GROUPS: Dict[str, Tuple[ParamSpec, ...]] = {
