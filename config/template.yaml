@@ -229,6 +229,6 @@
     # The plant counts as gone (bag closed, marked incomplete, exit 3) only when its /r2r/status liveliness is lost (or it left the graph) and no measurement has arrived for this long of the recorder's own running time (a stalled recorder does not count its stall). [s] Allowed: [0.5, 3600] s. Fixed for a run.
     recorder.producer_timeout: 3.0
     # How long the recorder waits for the producers to answer a request for samples missing from the bag (samples DDS did not deliver). [s] Allowed: [0.1, 3600] s. Fixed for a run.
-    recorder.repair_timeout: 3.0
+    recorder.repair_timeout: 4.0
     # On SIGINT/SIGTERM, how long the recorder waits for the plant's final status (under ros2 launch every node is interrupted at once) before it closes the bag. [s] Allowed: [0, 60] s. Fixed for a run.
     recorder.interrupt_grace: 1.5

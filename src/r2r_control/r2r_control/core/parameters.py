@@ -487,7 +487,7 @@ RECORDER_PARAMS: Tuple[ParamSpec, ...] = (
        "/r2r/status liveliness is lost (or it left the graph) and no measurement has "
        "arrived for this long of the recorder's own running time (a stalled recorder does "
        "not count its stall).", 0.5, 3600.0),
-    _d("recorder.repair_timeout", 3.0, "s",
+    _d("recorder.repair_timeout", 4.0, "s",
        "How long the recorder waits for the producers to answer a request for samples "
        "missing from the bag (samples DDS did not deliver).", 0.1, 3600.0),
     _d("recorder.interrupt_grace", 1.5, "s",

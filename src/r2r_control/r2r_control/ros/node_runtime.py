@@ -165,7 +165,7 @@ class ExitDeadline:
                 if signum in (signal.SIGINT, signal.SIGTERM):
                     # run_node normally exits long before this; it is the bound for a
                     # main thread that never comes back to Python
-                    self.arm(_HARD_DEADLINE, 0, f"signal {signum} and no orderly exit "
+                    self.arm(_HARD_DEADLINE, 1, f"signal {signum} and no orderly exit "
                              f"within {_HARD_DEADLINE:g} s")
 
 
@@ -590,7 +590,7 @@ def _deliver_signals(node, fut: Future, handled: int) -> int:
             except Exception:  # noqa: BLE001 - logging must not stop the stop
                 pass
             on_interrupt(signum)
-            exit_deadline().arm(_HARD_DEADLINE, 0, f"{signal.Signals(signum).name}: no "
+            exit_deadline().arm(_HARD_DEADLINE, 1, f"{signal.Signals(signum).name}: no "
                                 f"orderly exit within {_HARD_DEADLINE:g} s")
         elif isinstance(node, StackNode):
             node.request_shutdown(0, f"{signal.Signals(signum).name} again: stopping now")

@@ -103,6 +103,14 @@ class Coverage:
         self._clean_below = start + int(gaps[0])
         return ranges((gaps[: 10 * limit] + start).tolist())[:limit]
 
+    def missing_in(self, first: int, last: int) -> bool:
+        """Some sample of the inclusive range is still missing."""
+        last = min(int(last), self.capacity - 1)
+        if last < first:
+            return False
+        self._grow(last)
+        return MISSING in self._state[int(first): last + 1]
+
     def count_missing(self, upto: int) -> int:
         return count(self.missing(upto))
 

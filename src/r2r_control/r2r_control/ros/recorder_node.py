@@ -62,11 +62,11 @@ from r2r_control import topics
 from r2r_control.bagio import BagError, BagWriter
 from r2r_control.core.parameters import ParameterError, node_table
 from r2r_control.core.plant import PlantConfig
-from r2r_control.ros.node_runtime import (QOS_LATCHED, QOS_RECORDER_STATUS, QOS_REPAIR,
-                                          QOS_REPAIR_CONTROL, QOS_STATUS_WATCH, StackNode,
-                                          run_node)
+from r2r_control.ros.node_runtime import (QOS_LATCHED, QOS_RECORDER_STATUS,
+                                          QOS_STATUS_WATCH, StackNode, run_node)
 from r2r_control.ros.param_table import ParameterGuard, declare_table
 from r2r_control.ros.recorder_coverage import Coverage, count, summarize
+from r2r_control.ros.repair_channel import RepairChannel
 from r2r_control.ros.status import END_STATES, parse_status
 
 #: Deep reliable queues: the recorder must never lose a sample, even when it falls behind
@@ -97,6 +97,7 @@ class RecorderNode(StackNode):
     _REPAIR_LAG = 1.0     # s of sample time a gap must lie behind the newest sample
     _QUIET = 0.2          # s without a signal message before the final repair
     _INTERRUPTED_MAX = 6.0  # s from SIGINT/SIGTERM to the closed bag, at most
+    _REPAIR_CHUNK = 250     # samples per repair request
 
     def __init__(self, node_name: str = "recorder"):
         super().__init__(node_name)
@@ -129,6 +130,9 @@ class RecorderNode(StackNode):
         self._last_tick: Optional[float] = None
         self._since_repair = 0.0
         self._requested: Dict[str, float] = {}    # topic -> wall time of the last request
+        self._asked: Dict[str, List[List[int]]] = {}   # topic -> ranges of that request
+        self._asked_total = 0
+        self._last_repair_wall = 0.0
         self._repair_upto: Dict[str, int] = {}    # topic -> index bound of the next pass
         self._done: Dict[str, Dict[str, Any]] = {}
         self._end_status: Optional[Dict[str, Any]] = None
@@ -146,12 +150,13 @@ class RecorderNode(StackNode):
         if unknown:
             raise ParameterError([f"recorder.wait_for_topics names topics this recorder does "
                                   f"not record: {unknown}"])
+        # the signal topics the bag must hold every sample of: the measurements and those
+        # the recorder waits for (a replay re-recording measurements alone expects no more)
+        self._expected = [topics.MEASUREMENT] + [t for t in topics.SIGNAL_TOPICS
+                                                 if t in wait_for and t != topics.MEASUREMENT]
         self.pub_status = self.create_publisher(String, topics.RECORDER_STATUS,
                                                 QOS_RECORDER_STATUS)
-        self.pub_repair = self.create_publisher(String, topics.REPAIR_REQUEST,
-                                                QOS_REPAIR_CONTROL)
-        self.create_subscription(String, topics.REPAIR_DONE, self._on_repair_done,
-                                 QOS_REPAIR_CONTROL)
+        self._repair: Optional[RepairChannel] = None    # created at the first gap
         needed = []
         for topic, msgtype in topics.RECORDED_TOPICS.items():
             latched = topic in topics.LATCHED_TOPICS
@@ -166,10 +171,6 @@ class RecorderNode(StackNode):
                 qos = QOS_LATCHED
             else:
                 qos = QOS_RECORD
-            if topic in topics.SIGNAL_TOPICS:
-                self.create_subscription(_TYPES[msgtype], topics.repair_topic(topic),
-                                         self._callback(topic, msgtype, repair=True),
-                                         QOS_REPAIR, raw=True)
             if topic == topics.MEASUREMENT:
                 continue        # subscribed last: the plant starts when it sees this one
             sub = self.create_subscription(_TYPES[msgtype], topic,
@@ -227,6 +228,7 @@ class RecorderNode(StackNode):
                         return
                     if repair:
                         self.repaired += 1
+                        self._last_repair_wall = time.monotonic()
                     self._last_signal_wall = time.monotonic()
                     if is_measurement:
                         self._meas_quiet = 0.0
@@ -281,32 +283,65 @@ class RecorderNode(StackNode):
 
     # -- repair -----------------------------------------------------------------------------
     def _request_repair(self, topic: str, missing: List[List[int]]) -> None:
+        """Ask the producer of ``topic`` for the first ``_REPAIR_CHUNK`` missing samples
+        (a burst of thousands overflows the transport and then waits for DDS's own slow
+        repair; chunk by chunk each one arrives at once)."""
+        if self._repair is None:
+            self._repair = RepairChannel(
+                f"{self.get_name()}_repair_{os.getpid()}",
+                lambda t: self._callback(t, topics.JOINT_STATE, repair=True),
+                self._on_repair_done)
+        chunk, left = [], self._REPAIR_CHUNK
+        for a, b in missing:
+            if left <= 0:
+                break
+            b = min(b, a + left - 1)
+            chunk.append([a, b])
+            left -= b - a + 1
         self._requested[topic] = time.monotonic()
+        self._asked[topic] = chunk
         self._done.pop(topic, None)
-        self.pub_repair.publish(String(data=json.dumps(
-            {"id": self.node_id, "topic": topic, "ranges": missing[:5000],
-             "period_ns": self.period_ns})))
-        self.get_logger().info(f"asking for {count(missing[:5000])} sample(s) of {topic} "
-                               "that did not arrive")
+        self._repair.request(topic, json.dumps(
+            {"id": self.node_id, "topic": topic, "ranges": chunk,
+             "period_ns": self.period_ns}))
+        self._asked_total += count(chunk)
 
-    def _repair_during_run(self) -> None:
+    def _may_ask_again(self, topic: str, now: float) -> bool:
+        """The last request for ``topic`` is over: answered and its samples in (or no
+        sample came for a moment), or unanswered for long (lost on the way)."""
+        asked = self._requested.get(topic)
+        if asked is None:
+            return True
+        if topic not in self._done:
+            return now - asked >= 2.0
+        cov = self.coverage[topic]
+        if not any(cov.missing_in(a, b) for a, b in self._asked.get(topic, ())):
+            self._asked.pop(topic, None)     # every sample of the chunk is in
+            return True
+        return now - self._last_repair_wall >= 0.2
+
+    def _repair_gaps(self, missing: Dict[str, List[List[int]]], now: float) -> None:
+        for topic, ranges_ in missing.items():
+            if self._may_ask_again(topic, now):
+                self._request_repair(topic, ranges_)
+
+    def _repair_during_run(self, now: float) -> None:
         """Ask for samples still missing that were already behind the newest one by
         ``_REPAIR_LAG`` of sample time at the previous pass (DDS has had a pass period to
         deliver them: a recorder back from a stall first gets its backlog)."""
         lag = max(100, int(self._REPAIR_LAG * self.params["loop.rate_hz"]))
-        now = time.monotonic()
-        for topic, cov in self.coverage.items():
+        missing = {}
+        for topic in self._expected:
+            cov = self.coverage[topic]
             upto, self._repair_upto[topic] = self._repair_upto.get(topic, 0), cov.highest - lag
-            if now - self._requested.get(topic, -1e9) < 3.0:
-                continue
-            missing = cov.missing(upto)
-            if missing:
-                self._request_repair(topic, missing)
+            if (gaps := cov.missing(upto)):
+                missing[topic] = gaps
+        self._repair_gaps(missing, now)
 
     def _missing_at_end(self) -> Dict[str, List[List[int]]]:
         samples = int(self._end_status.get("samples", 0)) if self._end_status else (
             self.coverage[topics.MEASUREMENT].highest + 1)
-        return {t: m for t, cov in self.coverage.items() if (m := cov.missing(samples))}
+        return {t: m for t in self._expected if (m := self.coverage[t].missing(samples))}
 
     # -- the watch: plant alive?  end of the run ------------------------------------------
     def _watch(self) -> None:
@@ -340,9 +375,10 @@ class RecorderNode(StackNode):
                 self._finish(0)
             return
         self._since_repair += dt
-        if self._since_repair >= self._REPAIR_EVERY:
+        if self._since_repair >= self._REPAIR_EVERY or any(self._asked.values()):
+            # a pass per second; while a repair runs, the next chunk as soon as it may
             self._since_repair = 0.0
-            self._repair_during_run()
+            self._repair_during_run(now)
         if not self._plant_lost and self.count_publishers(topics.STATUS) > 0:
             self._plant_seen = True
             return
@@ -354,29 +390,19 @@ class RecorderNode(StackNode):
 
     def _start_final_repair(self, now: float) -> None:
         self._phase, self._phase_wall = "repairing", now
-        missing = self._missing_at_end()
-        for topic, ranges_ in missing.items():
-            self._request_repair(topic, ranges_)
+        self._repair_gaps(self._missing_at_end(), now)
 
     def _watch_repairing(self, now: float) -> None:
+        """Chunk after chunk until nothing is missing, or until no missing sample has
+        arrived for ``recorder.repair_timeout`` (a dead producer): never while repaired
+        samples still come."""
         missing = self._missing_at_end()
-        waited = now - self._phase_wall
-        answered = all(t in self._done for t in missing)
-        # the repaired samples come on other topics than the answer: give them a moment
-        settled = answered and now - max((self._requested.get(t, 0.0) for t in missing),
-                                         default=0.0) >= 0.3
-        if missing and waited < self.params["recorder.repair_timeout"]:
-            if settled and self._repair_rounds < 3:
-                self._repair_rounds += 1
-                for topic, ranges_ in missing.items():
-                    self._request_repair(topic, ranges_)
+        stalled = now - max(self._phase_wall, self._last_signal_wall, self._last_repair_wall)
+        if missing and stalled < self.params["recorder.repair_timeout"]:
+            self._repair_gaps(missing, now)
             return
-        if missing:
-            self._incomplete_reason = (
-                "samples missing after repair: "
-                + summarize([(t, count(r)) for t, r in missing.items()]))
-            # a producer that did not answer is dead or stuck: do not wait for it to leave
-            self._silent = {t for t in missing if t not in self._done}
+        # a producer that did not answer is dead or stuck: do not wait for it to leave
+        self._silent = {t for t in missing if t not in self._done}
         self._phase, self._phase_wall = "draining", now
         self._publish_recorder_status("complete")
 
@@ -401,7 +427,7 @@ class RecorderNode(StackNode):
         """What the bag holds, as written into its metadata ``custom_data``."""
         samples = (int(self._end_status.get("samples", 0)) if self._end_status
                    else self.coverage[topics.MEASUREMENT].highest + 1)
-        missing = {t: cov.count_missing(samples) for t, cov in self.coverage.items()}
+        missing = {t: self.coverage[t].count_missing(samples) for t in self._expected}
         reason = self._incomplete_reason
         if not reason and self._end_status is None:
             reason = "the bag ends before the plant reported the end of the run"
@@ -426,6 +452,8 @@ class RecorderNode(StackNode):
         if self.writer is None:
             return None
         writer, self.writer = self.writer, None
+        if self._repair is not None:
+            self._repair.close()
         info = self.completeness()
         try:
             writer.set_custom_data("r2r.complete", "true" if info["complete"] else "false")

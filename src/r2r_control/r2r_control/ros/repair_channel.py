@@ -1,0 +1,116 @@
+"""The recorder's repair channel: a second DDS participant, used only for repairs.
+
+Why a second participant.  After the recorder process was stopped (SIGSTOP, a swap
+storm) for a second or two, Fast DDS sometimes never again delivers anything from one
+producer *process* to the recorder's participant -- not the topic's samples, not the
+answers to a repair request (measured: 1 stall in 4 to 15; the shared-memory transport
+health-checks a port whose listener does not answer and gives it up).  A fresh
+participant gets fresh transport channels from every producer, opened while the
+recorder runs, so the repair reaches it whatever state the old channels are in.
+
+:class:`RepairChannel` owns its own ``rclpy.Context`` and node, spun by a thread of its
+own; its callbacks are the recorder's (the bag writer takes a lock; the coverage is a
+bytearray written one byte at a time).  Requests go out only once the channel has
+matched the producers' repair topics (DDS discovery of the new participant: about a
+second), so none is lost.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Callable, Dict, Optional
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from r2r_control import topics
+from r2r_control.ros.node_runtime import QOS_REPAIR, QOS_REPAIR_CONTROL
+
+
+class RepairChannel:
+    """A participant of its own for the repair traffic of one recorder.
+
+    Parameters
+    ----------
+    name : str
+        Node name (``<recorder>_repair``).
+    on_sample : callable
+        ``on_sample(topic)`` returns the recorder's callback for repaired samples of
+        ``topic`` (called with the serialized bytes).
+    on_done : callable
+        Called with each ``/r2r/repair/done`` message (std_msgs/String).
+    """
+
+    def __init__(self, name: str, on_sample: Callable[[str], Callable[[bytes], None]],
+                 on_done: Callable[[String], None]):
+        self.context = rclpy.Context()
+        rclpy.init(args=[], context=self.context,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node(name, context=self.context, use_global_arguments=False,
+                                      start_parameter_services=False, enable_rosout=False)
+        self._subs = [self.node.create_subscription(JointState, topics.repair_topic(t),
+                                                    on_sample(t), QOS_REPAIR, raw=True)
+                      for t in topics.SIGNAL_TOPICS]
+        self.node.create_subscription(String, topics.REPAIR_DONE, on_done,
+                                      QOS_REPAIR_CONTROL)
+        self._pub = self.node.create_publisher(String, topics.REPAIR_REQUEST,
+                                               QOS_REPAIR_CONTROL)
+        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor.add_node(self.node)
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._queue: Dict[str, str] = {}      # topic -> request text, sent once matched
+        self._thread = threading.Thread(target=self._spin, name="r2r-repair", daemon=True)
+        self._thread.start()
+
+    def _ready(self) -> bool:
+        """Every producer the graph shows hears our requests, and we hear every repair
+        publisher the graph shows (at least one of each)."""
+        node = self.node
+        wanted = node.count_subscribers(topics.REPAIR_REQUEST)
+        if wanted == 0 or self._pub.get_subscription_count() < wanted:
+            return False
+        for sub, topic in zip(self._subs, topics.SIGNAL_TOPICS):
+            if sub.get_publisher_count() < node.count_publishers(topics.repair_topic(topic)):
+                return False
+        return True
+
+    def request(self, topic: str, text: str) -> None:
+        """Send a repair request (JSON text) for ``topic`` as soon as the channel is up."""
+        with self._lock:
+            self._queue[topic] = text
+
+    def _spin(self) -> None:
+        settled_at: Optional[float] = None
+        while not self._stop.is_set() and self.context.ok():
+            try:
+                self._executor.spin_once(timeout_sec=0.05)
+            except Exception:  # noqa: BLE001 - the context went down under us: stop
+                return
+            if settled_at is None:
+                if self._ready():
+                    settled_at = time.monotonic()
+                continue
+            if time.monotonic() - settled_at < 0.25:   # let every producer match too
+                continue
+            with self._lock:
+                queued, self._queue = self._queue, {}
+            for text in queued.values():
+                self._pub.publish(String(data=text))
+
+    def close(self) -> None:
+        """Stop the thread and leave the graph (idempotent)."""
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        if threading.current_thread() is not self._thread:
+            self._thread.join(timeout=2.0)
+        try:
+            self._executor.shutdown(timeout_sec=1.0)
+            self.node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=self.context)
