@@ -16,12 +16,17 @@ It does what ``python -m r2r_control.launcher`` does (``r2r_control/launcher.py`
   earlier one), then a dict of overrides that launch_ros writes to one more
   (last) parameter file: ``loop.mode:=<mode>`` for every node,
   ``use_sim_time:=true`` for every node but the plant in lockstep mode,
-  ``plant.wait_for_subscribers:=3`` (2 with ``record:=false``), and
+  ``plant.wait_for_subscribers:=2`` (the observer and the controller) and
+  ``plant.wait_for_recorder:=true`` (``false`` with ``record:=false``: the plant then
+  does not wait for a recorder to announce itself ready), and
   ``recorder.bag_path:=<absolute bag path>``.
 * The run ends by itself: the plant publishes the final status and exits 0, the
   recorder closes the bag and exits 0.  The launch shuts down (SIGINT to the nodes
   still running) when the plant and the recorder have both exited (the plant alone
-  with ``record:=false``), or as soon as any node exits with a non-zero code.
+  with ``record:=false``), or as soon as any node exits with a non-zero code -- except
+  the plant's exit code 3 (the run ended early, e.g. at the unwinder's core): the
+  observer and the controller end with the run and the recorder closes the bag, as at
+  a normal end.
 
 Arguments (``--show-args``): ``observer`` (smc_sat | hgdob | fuzzy, default hgdob),
 ``scenario`` (parameter file, default the installed ``paper_scenario.yaml``),
@@ -71,31 +76,50 @@ def default_bag_path(label):
     return os.path.join('bags', f'{label}_{stamp}')
 
 
+PLANT_ENDED_EARLY = 3   # the plant's exit code when the run ended early (launcher.py)
+
+
 def node_overrides(node, mode, record, bag_path):
     """The typed parameter overrides of one node (as r2r_control.launcher.run_stack)."""
     overrides = {'loop.mode': mode}
     if mode == 'lockstep' and node != 'plant':
         overrides['use_sim_time'] = True
     if node == 'plant':
-        overrides['plant.wait_for_subscribers'] = 3 if record else 2
+        # the loop nodes; a recorder announces itself (plant.wait_for_recorder)
+        overrides['plant.wait_for_subscribers'] = 2
+        overrides['plant.wait_for_recorder'] = bool(record)
     if node == 'recorder':
         overrides['recorder.bag_path'] = bag_path
     return overrides
 
 
-def on_node_exit(event, context, *, node, required, exited):
-    """OnProcessExit handler of one node: Shutdown at the end of the run or on a failure."""
+def on_node_exit(event, context, *, node, required, exited, ended=None):
+    """OnProcessExit handler of one node: Shutdown at the end of the run or on a failure.
+
+    The plant's exit code 3 (the run ended early: state "ended") is an end of the run,
+    not a failure: the other nodes end with it, and the recorder closes the bag
+    (``ended``, a list shared by the handlers of one launch, notes it)."""
+    ended = [] if ended is None else ended
+    ended_early = node == 'plant' and event.returncode == PLANT_ENDED_EARLY
     exited.add(node)
     if context.is_shutdown:
         return None  # already shutting down: the nodes stopped by it exit here
-    if event.returncode != 0:
+    if event.returncode != 0 and not ended_early:
         reason = f'{node} exited with code {event.returncode}'
         return [LogInfo(msg=f'r2r_stack: {reason}; stopping the other nodes'),
                 EmitEvent(event=Shutdown(reason=reason))]
+    out = []
+    if ended_early:
+        ended.append(node)
+        out.append(LogInfo(msg='r2r_stack: the run ENDED EARLY (plant exited 3; see its '
+                               'log for the reason)'))
     if node in required and required <= exited:
-        return [EmitEvent(event=Shutdown(
-            reason=f'run finished ({" and ".join(sorted(required))} exited 0)'))]
-    return None
+        if ended:
+            reason = 'run ended early (plant exited 3)'
+        else:
+            reason = f'run finished ({" and ".join(sorted(required))} exited 0)'
+        out.append(EmitEvent(event=Shutdown(reason=reason)))
+    return out or None
 
 
 def launch_setup(context):
@@ -120,6 +144,7 @@ def launch_setup(context):
     names = NODES if record else NODES[:-1]
     required = {'plant', 'recorder'} if record else {'plant'}
     exited = set()
+    ended = []
     entities = [LogInfo(msg=f'r2r_stack: observer {observer}, mode {mode}, parameter files '
                             f'{scenario} {overlay}'
                             + (f'; bag {bag_path}' if record else '; not recording'))]
@@ -135,7 +160,7 @@ def launch_setup(context):
         entities.append(RegisterEventHandler(OnProcessExit(
             target_action=node,
             on_exit=lambda event, ctx, _n=name: on_node_exit(
-                event, ctx, node=_n, required=required, exited=exited),
+                event, ctx, node=_n, required=required, exited=exited, ended=ended),
         )))
         entities.append(node)
     return entities

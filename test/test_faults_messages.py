@@ -6,10 +6,10 @@
   ``bad_measurements`` counters count the injected ones exactly;
 * the same controller when the measurements stop: one ``stale_events``, ramp-down
   commands of decreasing magnitude, control resumed when the data returns;
-* plant (real time, ``plant.wait_for_subscribers:=0``) fed with good, bad and
-  impossibly large commands: ``bad_commands`` counts the bad ones, the applied torques
-  stay finite and within the drive limits; when the commands stop the applied torques go
-  to zero after ``plant.command_timeout`` and ``stale_steps`` grows.
+* plant (real time, ``plant.wait_for_subscribers:=0``, ``plant.wait_for_recorder:=false``)
+  fed with good, bad and impossibly large commands: ``bad_commands`` counts the bad ones,
+  the applied torques stay finite and within the drive limits; when the commands stop the
+  applied torques go to zero after ``plant.command_timeout`` and ``stale_steps`` grows.
 """
 
 import math
@@ -233,7 +233,8 @@ def test_plant_bad_commands_and_command_timeout(tmp_path):
     w.subscribe(topics.DIAGNOSTICS["plant"], depth=1000)
     pub = w.publisher(topics.COMMAND)
     plant = NodeProcess("plant", node_env(), tmp_path, param_files=PAPER, overrides={
-        "loop.mode": "realtime", "plant.wait_for_subscribers": 0, "loop.duration": 60.0})
+        "loop.mode": "realtime", "plant.wait_for_subscribers": 0,
+        "plant.wait_for_recorder": False, "loop.duration": 60.0})
     timeout = 0.05   # plant.command_timeout (default)
     try:
         w.wait_for(lambda: w.latest(topics.MEASUREMENT), 60.0, "the plant's first sample")

@@ -489,8 +489,10 @@ def test_nodes_match_launcher(stubs, monkeypatch, tmp_path, observer, mode, reco
         else:
             assert 'use_sim_time' not in overrides
         if name == 'plant':
+            # the loop nodes only; a recorder announces itself (plant.wait_for_recorder)
             assert type(overrides['plant.wait_for_subscribers']) is int
-            assert overrides['plant.wait_for_subscribers'] == (3 if recording else 2)
+            assert overrides['plant.wait_for_subscribers'] == 2
+            assert overrides['plant.wait_for_recorder'] is recording
         if name == 'recorder':
             assert overrides['recorder.bag_path'] == os.path.abspath(bag)
         assert {k: _as_text(v) for k, v in overrides.items()} == launcher_overrides
@@ -522,8 +524,8 @@ def _handle(stubs, handler, action, returncode, context):
     shutdowns = [e.args['event'] for e in out
                  if isinstance(e, stubs['launch.actions'].EmitEvent)
                  and isinstance(e.args['event'], stubs['launch.events'].Shutdown)]
-    assert len(shutdowns) == 1, out
-    return shutdowns[0].args['reason']
+    assert len(shutdowns) <= 1, out
+    return shutdowns[0].args['reason'] if shutdowns else None
 
 
 def _launch_for_handlers(stubs, tmp_path, record='true'):
@@ -552,6 +554,20 @@ def test_shutdown_when_plant_exits_without_recorder(stubs, tmp_path):
     assert 'recorder' not in nodes
     assert _handle(stubs, handlers['observer'], nodes['observer'], 0, context) is None
     assert 'finished' in _handle(stubs, handlers['plant'], nodes['plant'], 0, context)
+
+
+def test_plant_ended_early_is_an_end_not_a_failure(stubs, tmp_path):
+    """Plant exit 3 (the run ended early, e.g. at the unwinder's core): no shutdown while
+    the recorder still closes the bag; its exit then ends the launch, saying so."""
+    for order in (['plant', 'observer', 'controller', 'recorder'], ['recorder', 'plant']):
+        context, nodes, handlers = _launch_for_handlers(stubs, tmp_path)
+        codes = {'plant': 3}
+        reasons = [_handle(stubs, handlers[n], nodes[n], codes.get(n, 0), context)
+                   for n in order]
+        assert reasons[:-1] == [None] * (len(order) - 1), reasons
+        assert reasons[-1] and 'ended early' in reasons[-1], reasons
+    context, nodes, handlers = _launch_for_handlers(stubs, tmp_path, record='false')
+    assert 'ended early' in _handle(stubs, handlers['plant'], nodes['plant'], 3, context)
 
 
 @pytest.mark.parametrize('node', LAUNCH_NODES)

@@ -104,8 +104,9 @@ def test_final_status_finished(run):
         assert last.get(counter, 0) == 0, (counter, last)
     states = [json.loads(s)["state"] for _, s in statuses]
     print(f"[status] {run.case}: {states}")
-    assert "running" in states and states == [s for s in ("waiting", "running", "finished")
-                                              if s in states], states
+    # latched, depth 1: only the newest state is sure to arrive ("running" may be skipped)
+    S.assert_states_in_order(states)
+    assert states[-1] == "finished", states
 
 
 @_by_case
@@ -254,8 +255,14 @@ def _check_interrupted_bag(bag, params):
         # sample stamps from 0 on, each recorded once (completeness: see the 2 s runs)
         assert stamps[0] == 0 and np.all(stamps % period == 0), topic
         assert np.all(np.diff(stamps) > 0), f"{topic}: duplicate or reordered stamps"
-    statuses = [json.loads(s)["state"] for _, s in bagio.read_strings(bag, topics.STATUS)]
-    assert statuses and statuses[-1] == "running", statuses
+    # the last status: "running", or the plant's final "ended" (reason "interrupted") if
+    # it reached the recorder before the bag was closed
+    statuses = [json.loads(s) for _, s in bagio.read_strings(bag, topics.STATUS)]
+    assert statuses, "no /r2r/status in the bag"
+    last = statuses[-1]
+    assert last["state"] == "running" or (last["state"] == "ended"
+                                          and last["reason"] == "interrupted"), last
+    S.assert_states_in_order([st["state"] for st in statuses])
     meta = bagio._metadata_yaml(bag)
     assert meta["message_count"] == summary["message_count"]
     return summary
@@ -358,9 +365,10 @@ def test_plant_killed_recorder_finishes(ros_env, tmp_path):
 def test_sigint_to_launcher(target, inherited, ros_env, tmp_path):
     """SIGINT to ``python -m r2r_control.launcher`` (``launcher``: its pid only, as
     ``kill -INT``; ``group``: its whole process group, as Ctrl-C in a terminal): it
-    stops the nodes, exits 0 (every node exited 0), leaves no node behind, and the bag
-    is closed and readable.  A launcher started with SIGINT ignored (``inherited``)
-    still stops: run_stack installs its own handler."""
+    stops the nodes (every node exits 0), says ``run INTERRUPTED`` and exits 130 (an
+    interrupted run is not a good run), leaves no node behind, and the bag is closed and
+    readable.  A launcher started with SIGINT ignored (``inherited``) still stops:
+    run_stack installs its own handler."""
     files = S.param_files("hgdob")
     bag = str(tmp_path / "bag")
     cmd = [sys.executable, "-m", "r2r_control.launcher", "--bag", bag,
@@ -396,7 +404,8 @@ def test_sigint_to_launcher(target, inherited, ros_env, tmp_path):
         assert not pathlib.Path(f"/proc/{pid}").exists() or \
             "State:\tZ" in pathlib.Path(f"/proc/{pid}/status").read_text(), f"node {pid} alive"
     _check_interrupted_bag(bag, S.merged_params(files, **{"loop.duration": LONG}))
-    assert rc == 0, text
+    assert "run INTERRUPTED" in text and "Traceback" not in text, text
+    assert rc == 130, text
     assert codes == {n: 0 for n in S.NODES}, codes
 
 

@@ -233,8 +233,10 @@ def test_runtime_setpoint_change_used(ros, tmp_path):
     changes = [list(v["setpoint.tension.values"].double_array_value) for _, v in events
                if "setpoint.tension.values" in v]
     assert changes == [[55.0]], events
-    # the SIGINT ended every node cleanly
-    assert rc == 0, launcher_log
+    # the SIGINT ended every node cleanly; an interrupted run exits 130, not 0
+    assert re.search(r"exit codes: plant 0, observer 0, controller 0, recorder 0",
+                     launcher_log), launcher_log
+    assert rc == 130, launcher_log
 
 
 # ----------------------------------------------------------------------------------------

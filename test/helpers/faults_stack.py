@@ -187,9 +187,13 @@ def start_stack(env: Dict[str, str], log_dir, *, param_files: Sequence[str] = HG
                 extra_subscribers: int = 0) -> Stack:
     """Start the stack like ``launcher.run_stack`` (same overrides per node).
 
-    ``recorders`` maps recorder node names to bag paths (default: none); the plant
-    waits for observer + controller + recorders (+ ``extra_subscribers``) subscribers of
-    ``/r2r/measurement``.
+    ``recorders`` maps recorder node names to bag paths (default: none).  The plant
+    waits for the loop nodes (observer + controller, + ``extra_subscribers`` such as a
+    test's own subscription) to subscribe to ``/r2r/measurement``
+    (``plant.wait_for_subscribers``) and, when there are recorders, for one that
+    announced itself ready (``plant.wait_for_recorder``; the plant then also waits for
+    the measurement subscription of every ready recorder).  Without recorders
+    ``plant.wait_for_recorder`` is false.
     """
     common = dict(overrides or {})
     common["loop.mode"] = mode
@@ -203,8 +207,8 @@ def start_stack(env: Dict[str, str], log_dir, *, param_files: Sequence[str] = HG
             if mode == "lockstep" and kind != "plant":
                 o["use_sim_time"] = True
             if kind == "plant":
-                o["plant.wait_for_subscribers"] = (len(nodes) - 1 + len(recorders)
-                                                   + extra_subscribers)
+                o["plant.wait_for_subscribers"] = len(nodes) - 1 + extra_subscribers
+                o["plant.wait_for_recorder"] = bool(recorders)
             if not observer and kind == "controller":
                 o["controller.use_observer"] = False
             if kind == "recorder":

@@ -129,8 +129,9 @@ def popen(cmd: Sequence[str], env: Mapping[str, str], out_path, *, sigint: str =
 def start_nodes(files: Sequence[str], bag_path: str, common: Mapping[str, str], env,
                 log_dir, order: Iterable[str] = NODES, delays: Optional[Sequence[float]] = None,
                 sigint: str = "default") -> Dict[str, subprocess.Popen]:
-    """Start the four nodes like the launcher does, in ``order``, sleeping ``delays[i]``
-    before the i-th start."""
+    """Start the four nodes like the launcher does (its per-node overrides: the plant
+    waits for the two loop nodes and a ready recorder), in ``order``, sleeping
+    ``delays[i]`` before the i-th start."""
     from r2r_control.launcher import node_command
     log_dir = pathlib.Path(log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
@@ -251,8 +252,8 @@ def lockstep_run(case: str, env, tmp_path_factory, duration: float = 2.0) -> Run
         bag = str(root / "bag")
         t0 = time.monotonic()
         result = run_stack(files, bag, overrides={"loop.duration": repr(float(duration))},
-                           mode="lockstep", timeout=60.0 + 20.0 * duration,
-                           log_dir=str(root / "logs"), env=stack_env(env), log=print)
+                           mode="lockstep", log_dir=str(root / "logs"), env=stack_env(env),
+                           log=print)       # (timeout: the launcher's default)
         print(f"[stack] {case}: lockstep {duration:g} s run in {time.monotonic() - t0:.1f} s "
               f"wall, exit codes {result.returncodes}")
         _RUNS[key] = Run(case, files, duration, bag,
@@ -263,6 +264,19 @@ def lockstep_run(case: str, env, tmp_path_factory, duration: float = 2.0) -> Run
 # ----------------------------------------------------------------------------------------
 # bag checks
 # ----------------------------------------------------------------------------------------
+
+#: The order of the plant's states.  /r2r/status is latched with depth 1: a reader is only
+#: sure to get the newest one, so a check asks for the order and the last state, never for
+#: having seen each transition (a short run can go from "waiting" to "finished").
+STATE_ORDER = ("waiting", "running", "finished", "ended")
+
+
+def assert_states_in_order(states: Sequence[str]) -> None:
+    """The states never go back (waiting -> running -> finished/ended; any may be skipped,
+    ``running`` may repeat for web events)."""
+    ranks = [min(STATE_ORDER.index(s), 2) for s in states]
+    assert ranks == sorted(ranks) and ranks.count(2) <= 1, states
+
 
 def assert_stamps_contiguous(data, topic: str, period_ns: int, n: Optional[int] = None,
                              step: int = 1) -> None:

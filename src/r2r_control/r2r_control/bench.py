@@ -40,11 +40,15 @@ Sections (``--sections``, default all):
     shut-down excluded.  (The log times in the bag are sample stamps, not wall time.)
     The plant is started first and the other nodes once its latched ``waiting`` status
     has arrived here, so the watcher is matched before the plant can start running
-    (``status_timing_ok``).
+    (``status_timing_ok``).  The status is latched with depth 1, so only its newest
+    state is sure to arrive: when a short run was over before ``running`` got here (seen
+    under SCHED_FIFO), the loop time is the end status's ``loop_wall_s`` (the plant's
+    wall time since its first sample) and the steps its ``step`` (``timing`` says which).
     The CPU time of every node (``/proc/<pid>/stat`` utime + stime, also per thread)
-    is read at both arrivals: CPU cores used by each node during the loop and CPU
-    microseconds per cycle; the machine's busy cores (``/proc/stat``) over the same
-    interval say how much the other users of the machine took.  Ratio to the ring.
+    is read at both arrivals (without ``running``: at the first of the snapshots taken
+    every 0.1 s that lies inside the loop): CPU cores used by each node during the loop
+    and CPU microseconds per cycle; the machine's busy cores (``/proc/stat``) over the
+    same interval say how much the other users of the machine took.  Ratio to the ring.
 ``realtime``
     The same stack in real time at 1 kHz and 2 kHz (``--short``: 1 kHz only): achieved
     rate, state-to-command latency p50/p99 and late-command fraction from the plant's
@@ -727,13 +731,31 @@ def _snapshot(pids: Dict[str, int]) -> Dict[str, Any]:
     return snap
 
 
+#: s between the CPU snapshots taken while the plant's "running" status has not been seen
+#: (a depth-1 latched status can skip it, see run_stack_measured); the newest ones kept.
+SNAPSHOT_PERIOD = 0.1
+SNAPSHOTS_KEPT = 600
+
+
 def run_stack_measured(watcher: StatusWatcher, param_files: Sequence[str],
                        overrides: Dict[str, str], mode: str, bag: str, log_dir: str,
                        env: Dict[str, str], timeout: float) -> Dict[str, Any]:
     """Run the node stack as ``launcher.run_stack`` does (same commands and per-node
     overrides) and measure it: status arrival times, CPU per node and thread between the
-    ``running`` and the end status, and each node's rusage at its exit."""
-    from .launcher import NODES, node_command
+    start of the loop and the end status, and each node's rusage at its exit.
+
+    The plant's ``/r2r/status`` is latched with depth 1, so a reader is only sure to get
+    the newest state: a short run can be over before the ``running`` status reached this
+    process (seen under SCHED_FIFO: ``waiting`` then ``finished``).  Everything is
+    therefore taken from the end status and the counters: the steps from its ``step``;
+    the loop's wall time from the arrivals of ``running`` and of the end status when
+    both were seen, else from the end status's ``loop_wall_s`` (the plant's own wall
+    time since its first sample); the CPU from ``/proc`` snapshots at the ``running``
+    arrival, or else at the first periodic snapshot (every SNAPSHOT_PERIOD s while
+    ``running`` is unseen) inside the loop, over that snapshot's interval."""
+    import collections
+
+    from .launcher import NODES, node_command, node_overrides
 
     common = dict(overrides)
     common["loop.mode"] = mode
@@ -741,11 +763,12 @@ def run_stack_measured(watcher: StatusWatcher, param_files: Sequence[str],
     procs: Dict[str, subprocess.Popen] = {}
     pids: Dict[str, int] = {}
     marks: Dict[str, Any] = {"statuses": []}
+    periodic: "collections.deque" = collections.deque(maxlen=SNAPSHOTS_KEPT)
 
     def on_status(now: float, data: Dict[str, Any]) -> None:
         state = data.get("state")
         marks["statuses"].append((now, state, data.get("step")))
-        if state == "running" and "running" not in marks:
+        if state == "running" and "running" not in marks and "end" not in marks:
             marks["running"] = _snapshot(pids)
         elif state in ("finished", "ended") and "end" not in marks:
             marks["end"] = _snapshot(pids)
@@ -758,17 +781,10 @@ def run_stack_measured(watcher: StatusWatcher, param_files: Sequence[str],
     timed_out = False
     try:
         for node in NODES:
-            node_overrides = dict(common)
-            if mode == "lockstep" and node != "plant":
-                node_overrides["use_sim_time"] = "true"
-            if node == "plant":
-                node_overrides["plant.wait_for_subscribers"] = "3"
-            if node == "recorder":
-                node_overrides["recorder.bag_path"] = os.path.abspath(bag)
             out = open(os.path.join(log_dir, f"{node}.log"), "wb")
             files.append(out)
-            procs[node] = subprocess.Popen(node_command(node, param_files, node_overrides),
-                                           stdout=out, stderr=subprocess.STDOUT, env=env)
+            cmd = node_command(node, param_files, node_overrides(node, bag, common, mode))
+            procs[node] = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env)
             pids[node] = procs[node].pid
             if node == "plant":
                 # Start the others only once this process hears the plant (its latched
@@ -779,8 +795,13 @@ def run_stack_measured(watcher: StatusWatcher, param_files: Sequence[str],
                     watcher.spin(0.01)
                 marks["plant_heard"] = time.monotonic()
         kill_at: Optional[float] = None
+        next_snapshot = time.monotonic()
         while len(exits) < len(procs):
             watcher.spin(0.01)
+            now = time.monotonic()
+            if "running" not in marks and "end" not in marks and now >= next_snapshot:
+                periodic.append(_snapshot(pids))
+                next_snapshot = now + SNAPSHOT_PERIOD
             for name, p in procs.items():
                 if name in exits:
                     continue
@@ -820,23 +841,48 @@ def run_stack_measured(watcher: StatusWatcher, param_files: Sequence[str],
     res["ok"] = not timed_out and all(e["exit_code"] == 0 for e in exits.values())
     states = [s for _t, s, _k in marks["statuses"]]
     res["status_sequence"] = states[:6] + (["..."] if len(states) > 6 else [])
-    # timing is sound when the watcher saw the plant's "waiting" before "running"
-    res["status_timing_ok"] = bool(states) and states[0] == "waiting" and "running" in marks
-    if "running" not in marks or "end" not in marks:
-        res["error"] = (f"the plant's running/end status was not seen (statuses seen: "
-                        f"{[(s, k) for _t, s, k in marks['statuses']][:8]})")
+    seen = [(s, k) for _t, s, k in marks["statuses"]][:8]
+    if "end" not in marks:
+        res["error"] = (f"the plant's end status (finished/ended) was not seen (statuses "
+                        f"seen: {seen})")
         if not res["ok"]:
             res["error"] += f"; node exits {res['exit_codes']} (logs in {log_dir})"
         return res
-    r, e = marks["running"], marks["end"]
-    loop_s = e["wall"] - r["wall"]
+    e = marks["end"]
     end_status = marks["end_status"]
     cycles = int(end_status.get("step", 0))
-    res.update(startup_s=r["wall"] - t_start, loop_s=loop_s, cycles=cycles,
+    if end_status.get("state") != "finished":
+        res["error"] = (f"the run ended early: {end_status.get('reason') or 'no reason'} "
+                        f"after {cycles} steps; node exits {res['exit_codes']} (logs in "
+                        f"{log_dir})")
+    if "running" in marks:
+        r = marks["running"]
+        loop_s = e["wall"] - r["wall"]
+        res["timing"] = "status arrivals (running, end)"
+        t_running = r["wall"]
+    elif isinstance(end_status.get("loop_wall_s"), (int, float)):
+        loop_s = float(end_status["loop_wall_s"])
+        t_running = e["wall"] - loop_s
+        inside = [snap for snap in periodic if snap["wall"] >= t_running]
+        if not inside:
+            res.setdefault("error", f"no CPU snapshot inside the {loop_s:.3f} s loop (the "
+                                    f"'running' status was not seen: {seen})")
+            return res
+        r = inside[0]
+        res["timing"] = ("end status loop_wall_s ('running' not seen); CPU from "
+                         f"{e['wall'] - r['wall']:.3f} s of the loop")
+    else:
+        res["error"] = (f"the plant's 'running' status was not seen and its end status has "
+                        f"no loop_wall_s (statuses seen: {seen})")
+        return res
+    # timing is sound when the watcher heard the plant wait before it ran
+    res["status_timing_ok"] = bool(states) and states[0] == "waiting"
+    cpu_s = e["wall"] - r["wall"]       # the interval of the CPU snapshots
+    res.update(startup_s=t_running - t_start, loop_s=loop_s, cycles=cycles,
                plant_heard_s=marks.get("plant_heard", t_start) - t_start,
                samples=int(end_status.get("samples", cycles + 1)),
                cycles_per_s=cycles / loop_s if loop_s > 0 else float("nan"),
-               end_status=end_status,
+               end_status=end_status, cpu_interval_s=cpu_s,
                shutdown_s=max(x["exit_wall"] for x in exits.values()) - e["wall"])
     busy = (e["machine"][0] - r["machine"][0]) / CLK_TCK
     nodes: Dict[str, Any] = {}
@@ -845,11 +891,12 @@ def run_stack_measured(watcher: StatusWatcher, param_files: Sequence[str],
         c0, c1 = r["nodes"][name]["cpu"], e["nodes"][name]["cpu"]
         info: Dict[str, Any] = dict(exits.get(name, {}))
         info.pop("exit_wall", None)
-        if c0 is not None and c1 is not None:
+        if c0 is not None and c1 is not None and cpu_s > 0:
             cpu = c1 - c0
             ours += cpu
-            info.update(cpu_loop_s=cpu, cpu_cores=cpu / loop_s,
-                        cpu_us_per_cycle=1e6 * cpu / max(cycles, 1))
+            cores = cpu / cpu_s
+            info.update(cpu_loop_s=cores * loop_s, cpu_cores=cores,
+                        cpu_us_per_cycle=1e6 * cores * loop_s / max(cycles, 1))
             groups: Dict[str, float] = {}
             t0s, t1s = r["nodes"][name]["threads"], e["nodes"][name]["threads"]
             pid = pids[name]
@@ -857,14 +904,15 @@ def run_stack_measured(watcher: StatusWatcher, param_files: Sequence[str],
                 t0 = t0s.get(tid, (tname, 0.0))[1]
                 g = _thread_group(tname, tid, pid)
                 groups[g] = groups.get(g, 0.0) + (t1 - t0)
-            info["threads_cpu_cores"] = {g: v / loop_s for g, v in
+            info["threads_cpu_cores"] = {g: v / cpu_s for g, v in
                                          sorted(groups.items(), key=lambda kv: -kv[1]) if v > 0}
         nodes[name] = info
     res["nodes"] = nodes
     self_cpu = e["self_cpu"] - r["self_cpu"]
-    res["machine"] = {"busy_cores": busy / loop_s, "stack_cores": ours / loop_s,
-                      "bench_process_cores": self_cpu / loop_s,
-                      "others_cores": max(0.0, busy - ours - self_cpu) / loop_s,
+    span = cpu_s if cpu_s > 0 else float("nan")
+    res["machine"] = {"busy_cores": busy / span, "stack_cores": ours / span,
+                      "bench_process_cores": self_cpu / span,
+                      "others_cores": max(0.0, busy - ours - self_cpu) / span,
                       "cores": os.cpu_count()}
     ranked = sorted(((n, v.get("cpu_cores", 0.0)) for n, v in nodes.items()),
                     key=lambda kv: -kv[1])
@@ -929,7 +977,9 @@ class StackBench:
         os.makedirs(os.path.dirname(bag), exist_ok=True)
         overrides = {**self.base_overrides, "loop.duration": repr(float(duration)),
                      "loop.rate_hz": repr(float(rate_hz)), **(extra or {})}
-        timeout = 30.0 * duration + 90.0
+        from .launcher import default_timeout
+
+        timeout = default_timeout(duration, rate_hz) + 30.0
         res = run_stack_measured(self.watcher, self.param_files, overrides, mode, bag,
                                  os.path.join(self.workdir, "logs", name), self.env, timeout)
         res["duration"] = duration
@@ -974,8 +1024,10 @@ def bench_lockstep(stack: StackBench, cfg: Dict[str, Any],
                    core: Optional[Dict[str, Any]] = None) -> Dict[str, Any]:
     res = stack.run("lockstep", "lockstep", cfg["lockstep_duration"])
     out = {"method": "cycles/s = steps / (arrival of the plant's 'finished' status - arrival "
-                     "of its 'running' status) at a subscriber in the bench process; CPU from "
+                     "of its 'running' status) at a subscriber in the bench process, or / the "
+                     "end status's loop_wall_s when 'running' was not seen; CPU from "
                      "/proc/<pid>/stat at the same two instants",
+           "timing": res["timing"],
            "duration_s": res["duration"], "cycles": res["cycles"], "loop_s": res["loop_s"],
            "cycles_per_s": res["cycles_per_s"], "startup_s": res["startup_s"],
            "plant_heard_s": res["plant_heard_s"],
@@ -1018,6 +1070,7 @@ def bench_lockstep(stack: StackBench, cfg: Dict[str, Any],
                          extra={"loop.realtime_priority": str(prio)})
         key = f"fifo{prio}"
         out[key] = {"cycles_per_s": fifo["cycles_per_s"], "ok": fifo["ok"],
+                    "timing": fifo["timing"],
                     "scheduling": fifo.get("end_status", {}).get("scheduling", "SCHED_OTHER"),
                     "over_normal": fifo["cycles_per_s"] / res["cycles_per_s"],
                     "nodes": _node_table(fifo), "machine": fifo["machine"]}

@@ -12,6 +12,15 @@ for both backends); the metrics of all runs, read back from the bags, go to
 ``<output>/comparison.md`` and ``<output>/comparison.json``, and the figures of the
 paper (Figs. 5-13, ``comparison.png``) with ``metrics.md``/``metrics.json`` of
 :mod:`r2r_control.report` next to them.
+
+A run that the plant ended early (state ``ended``, e.g. ``config/scenario_near_core.yaml``
+with ``--duration 12``: the unwinder reaches its core at 10.3 s) is reported as ENDED
+EARLY with its reason; its data up to the end are analysed like the others.
+
+Exit status: 0 every run finished; 3 every run was analysed but at least one ended early
+(named on the last line); 1 a run failed (a node failed, an incomplete bag, a timeout:
+the comparison stops there, the bags made so far stay); 130 interrupted (SIGINT/SIGTERM:
+the current run's nodes are stopped and its bag closed); 2 bad arguments.
 """
 
 from __future__ import annotations
@@ -20,6 +29,7 @@ import argparse
 import datetime as _dt
 import json
 import os
+import signal
 import sys
 import time
 from typing import Dict, List, Optional, Sequence
@@ -42,6 +52,19 @@ SIGN_RUNS: Dict[str, Dict[str, str]] = {
     "smc_sign": {"observer.type": "none", "controller.switching": "sign"},
     "hgdob_sign": {"observer.type": "hgdob", "controller.switching": "sign"},
 }
+
+#: Exit status of the main job when every run was analysed but one or more ended early.
+EXIT_ENDED_EARLY = 3
+EXIT_INTERRUPTED = 130
+
+
+class RunFailed(RuntimeError):
+    """A run of the comparison failed (its launcher summary is the message)."""
+
+
+class ComparisonInterrupted(Exception):
+    """SIGINT/SIGTERM during a run of the comparison."""
+
 
 COLUMNS = (("tension_rms", "T RMS [N]"), ("tension_peak", "T peak [N]"),
            ("line_speed_rms", "v RMS [m/s]"), ("d_T_err_rms", "d_T err [N/s]"),
@@ -79,12 +102,18 @@ def _yaml_text(value) -> str:
 def run_comparison(params: dict, runs: Dict[str, Dict[str, str]], output: str, *,
                    backend: str = "stack", param_files: Sequence[str] = (),
                    extra_overrides: Optional[Dict[str, object]] = None,
-                   log=print) -> Dict[str, dict]:
+                   log=print, ended: Optional[Dict[str, str]] = None) -> Dict[str, dict]:
     """Run every run (node stack or in process), record its bag under ``output`` and
-    return the metrics read back from the bags."""
+    return the metrics read back from the bags.
+
+    A run that ended early (the plant's state ``ended``) is analysed like the others;
+    ``ended`` (if given) receives ``{run: reason}`` of those.  Raises :class:`RunFailed`
+    for a run that failed (no usable bag) and :class:`ComparisonInterrupted` when the
+    stack run was interrupted."""
     from .analysis import load_run, write_result_bag
 
     summaries: Dict[str, dict] = {}
+    ended = {} if ended is None else ended
     os.makedirs(output, exist_ok=True)
     for name, overrides in runs.items():
         bag = os.path.join(output, name)
@@ -98,15 +127,20 @@ def run_comparison(params: dict, runs: Dict[str, Dict[str, str]], output: str, *
                                                    **overrides}.items()}
             result = run_stack(param_files, bag, overrides=text, mode="lockstep",
                                log=lambda line: log("    " + line))
-            if not result.ok:
-                raise RuntimeError(f"run {name} failed: nodes {result.failed} "
-                                   f"(logs in {result.log_dir})")
+            if result.interrupted:
+                log("    " + result.summary())
+                raise ComparisonInterrupted(f"run {name}: {result.summary()}")
+            if result.outcome not in ("OK", "ENDED EARLY"):
+                raise RunFailed(f"run {name}: {result.summary()} (logs in {result.log_dir})")
         wall = time.perf_counter() - t0
         run = load_run(bag)
         summaries[name] = run.summary
+        if run.end_reason:
+            ended[name] = run.end_reason
         log(f"  {name:11s} {wall:5.2f} s wall  tension RMS {run.summary['tension_rms']:.3e} N"
             f"  line speed RMS {run.summary['line_speed_rms']:.3e} m/s  bag {bag}"
-            + (f"  ENDED: {run.end_reason}" if run.end_reason else ""))
+            + (f"  ENDED EARLY at t = {run.t[-1]:.4g} s: {run.end_reason}"
+               if run.end_reason else ""))
     return summaries
 
 
@@ -127,7 +161,11 @@ def default_scenario_file() -> str:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    parser = argparse.ArgumentParser(prog="compare", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="compare", description=__doc__.split("\n")[0],
+        epilog="exit status: 0 every run finished; 3 every run analysed, but one or more "
+               "ENDED EARLY (e.g. at the unwinder's core; named on the last line); 1 a run "
+               "FAILED; 130 interrupted (SIGINT/SIGTERM); 2 bad arguments.")
     parser.add_argument("--params-file", action="append", default=[],
                         help="ROS 2 parameter YAML file (repeatable; later files override). "
                              "Default: config/paper_scenario.yaml values (the built-in defaults).")
@@ -179,21 +217,41 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         runs.update(SIGN_RUNS)
     print(f"{args.backend} comparison ({', '.join(param_files)}): {params['loop.duration']:g} s "
           f"at {params['loop.rate_hz']:g} Hz, {len(runs)} runs -> {output}")
-    summaries = run_comparison(params, runs, output, backend=args.backend,
-                               param_files=param_files, extra_overrides=extra)
-    table = comparison_table(summaries)
-    with open(os.path.join(output, "comparison.md"), "w", encoding="utf-8") as fh:
-        fh.write(table)
-    with open(os.path.join(output, "comparison.json"), "w", encoding="utf-8") as fh:
-        json.dump(summaries, fh, indent=2, sort_keys=True)
-    print()
-    print(table)
-    if not args.no_figures:
-        from .report import report
+    # SIGTERM stops the job like Ctrl-C (each stack run handles both itself)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    ended: Dict[str, str] = {}
+    try:
+        summaries = run_comparison(params, runs, output, backend=args.backend,
+                                   param_files=param_files, extra_overrides=extra,
+                                   ended=ended)
+        table = comparison_table(summaries)
+        if ended:
+            table += "\nRuns that ended early (metrics over the samples up to the end):\n\n" + \
+                "".join(f"* {name}: {reason}\n" for name, reason in ended.items())
+        with open(os.path.join(output, "comparison.md"), "w", encoding="utf-8") as fh:
+            fh.write(table)
+        with open(os.path.join(output, "comparison.json"), "w", encoding="utf-8") as fh:
+            json.dump(summaries, fh, indent=2, sort_keys=True)
+        print()
+        print(table)
+        if not args.no_figures:
+            from .report import report
 
-        print(f"figures and metrics (paper Figs. 5-13) -> {output}")
-        report([os.path.join(output, name) for name in runs], output, labels=list(runs),
-               log=lambda line: print("  " + line))
+            print(f"figures and metrics (paper Figs. 5-13) -> {output}")
+            report([os.path.join(output, name) for name in runs], output, labels=list(runs),
+                   log=lambda line: print("  " + line))
+    except RunFailed as exc:
+        print(f"compare: FAILED: {exc}; stopping (bags so far in {output})", file=sys.stderr)
+        return 1
+    except (ComparisonInterrupted, KeyboardInterrupt) as exc:
+        print(f"compare: INTERRUPTED{': ' + str(exc) if str(exc) else ''} (bags so far in "
+              f"{output})", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if ended:
+        print(f"compare: {len(ended)} of {len(runs)} run(s) ENDED EARLY ("
+              f"{', '.join(ended)}; reasons above and in comparison.md): exit status "
+              f"{EXIT_ENDED_EARLY}")
+        return EXIT_ENDED_EARLY
     return 0
 
 
