@@ -185,6 +185,8 @@ def _completeness(path: Any, summary: Mapping[str, Any], stamps: Mapping[str, np
     mark: Optional[bool] = None
     mark_end: Optional[Dict[str, Any]] = None
     mark_missing: Dict[str, int] = {}
+    mark_absent: Dict[str, int] = {}
+    expected_topics: List[str] = list(topics.SIGNAL_TOPICS)
     if bagio.CUSTOM_KEY_COMPLETE in custom:
         raw = str(custom[bagio.CUSTOM_KEY_COMPLETE]).strip().lower()
         if raw in ("true", "false"):
@@ -199,6 +201,14 @@ def _completeness(path: Any, summary: Mapping[str, Any], stamps: Mapping[str, np
         counts = _parse_json(custom.get(bagio.CUSTOM_KEY_MISSING))
         if isinstance(counts, dict):
             mark_missing = {str(t): _int(n) for t, n in counts.items() if _int(n) > 0}
+        # samples the producers told the recorder they never published, and the topics
+        # the recorder was to hold completely (a replay re-records measurements alone)
+        never = _parse_json(custom.get("r2r.absent"))
+        if isinstance(never, dict):
+            mark_absent = {str(t): _int(n) for t, n in never.items() if _int(n) > 0}
+        wanted = _parse_json(custom.get("r2r.expected_topics"))
+        if isinstance(wanted, list) and mark is not None:
+            expected_topics = [t for t in topics.SIGNAL_TOPICS if t in wanted]
         if mark is False:
             why = str(custom.get(bagio.CUSTOM_KEY_INCOMPLETE_REASON, "")).strip()
             text = f"the recorder marked it incomplete: {why or 'no reason given'}"
@@ -250,7 +260,7 @@ def _completeness(path: Any, summary: Mapping[str, Any], stamps: Mapping[str, np
         options = [n for n in (planned, highest) if n is not None]
         expected = max(options) if options else None
     if expected is not None:
-        for topic in topics.SIGNAL_TOPICS:
+        for topic in expected_topics:
             u = uniq.get(topic, np.zeros(0, np.int64))
             if u.size == 0:
                 if expected > 0:
@@ -279,6 +289,10 @@ def _completeness(path: Any, summary: Mapping[str, Any], stamps: Mapping[str, np
                         f"(dropped_samples {dropped}): {counted} lost")
             elif realtime and topic in ANSWER_TOPICS:
                 counted = 0     # real time: answers to measurements may be skipped
+            if counted > 0 and mark_absent.get(topic):
+                never_sent = min(counted, mark_absent[topic])
+                counted -= never_sent
+                note += f", {never_sent} never published (said its producer)"
             if counted <= 0:
                 continue
             missing[topic] = max(missing.get(topic, 0), counted)

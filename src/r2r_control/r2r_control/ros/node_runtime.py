@@ -134,10 +134,12 @@ class ExitDeadline:
         except (ValueError, OSError):  # pragma: no cover - not the main thread
             self._wake_r = None
 
-    def arm(self, seconds: float, status: int, why: str) -> None:
+    def arm(self, seconds: float, status: int, why: str, replace: bool = False) -> None:
+        """Exit ``seconds`` from now unless an earlier deadline is set (``replace``:
+        this one instead, also if it is later)."""
         with self._cond:
             at = time.monotonic() + max(0.0, float(seconds))
-            if self._deadline is None or at < self._deadline:
+            if self._deadline is None or at < self._deadline or replace:
                 self._deadline, self._status, self._why = at, int(status), why
                 self._cond.notify()
 
@@ -410,6 +412,7 @@ class StackNode(Node):
             self.get_logger().warn(f"ignored a malformed repair request: {exc}",
                                    throttle_duration_sec=5.0)
             return
+        self._r2r_last_repair = time.monotonic()
         sent, never, evicted = pub.repair(ranges, period_ns)
         self.get_logger().info(
             f"repair of {pub.topic} for {req.get('id', '?')}: re-sent {sent} sample(s); "
@@ -466,7 +469,9 @@ class StackNode(Node):
 
         A process that ends earlier takes the samples a slow reader has not yet fetched
         with it: its writer history is gone.  ``max_wait`` (``loop.linger_timeout``)
-        bounds the wait for a reader that is stopped or dead.
+        bounds the wait for a reader that is stopped or dead; it counts from the later of
+        the call and the last repair request this node answered, so a recorder that is
+        still fetching missing samples is never left half-way.
         """
         from rclpy.clock import Clock, ClockType
 
@@ -475,14 +480,19 @@ class StackNode(Node):
         now_only = Duration(seconds=0)
         params = getattr(self, "params", {}) or {}
         teardown = float(params.get("loop.teardown_timeout", _DEFAULT_TEARDOWN))
-        exit_deadline().arm(max_wait + teardown + 1.0, status,
-                            f"{self.get_name()}: no exit within loop.linger_timeout + "
-                            "loop.teardown_timeout of the end of its run")
+        why = (f"{self.get_name()}: no exit within loop.linger_timeout + "
+               "loop.teardown_timeout of the end of its run (or of its last repair)")
+        exit_deadline().arm(max_wait + teardown + 1.0, status, why)
 
         def check() -> None:
-            waited = time.monotonic() - start
-            if waited < min_wait:
+            now = time.monotonic()
+            if now - start < min_wait:
                 return
+            last_repair = self.__dict__.get("_r2r_last_repair", 0.0)
+            waited = now - max(start, last_repair)
+            if last_repair > start:      # a repair is going on: the bound moves with it
+                exit_deadline().arm(max_wait - waited + teardown + 1.0, status, why,
+                                    replace=True)
             delivered = not self._recorder_still_recording()
             for pub in list(self.publishers) if delivered else ():
                 try:

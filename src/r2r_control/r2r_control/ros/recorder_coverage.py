@@ -111,6 +111,11 @@ class Coverage:
         self._grow(last)
         return MISSING in self._state[int(first): last + 1]
 
+    def count_absent(self, upto: int) -> int:
+        """Samples below ``upto`` the producer said it never published."""
+        upto = min(int(upto), len(self._state))
+        return self._state.count(ABSENT, 0, upto) if upto > 0 else 0
+
     def count_missing(self, upto: int) -> int:
         return count(self.missing(upto))
 

@@ -32,7 +32,9 @@ End of the bag:
 
 The metadata ``custom_data`` says what the bag holds: ``r2r.complete`` (``true`` /
 ``false``), ``r2r.incomplete_reason``, ``r2r.missing`` (JSON, topic -> samples
-missing) and ``r2r.end_status`` (JSON, the plant's final status).  Exit status 0 for a
+missing), ``r2r.absent`` (JSON, topic -> samples its producer says it never published),
+``r2r.expected_topics`` (JSON list of the signal topics the bag must hold every sample
+of) and ``r2r.end_status`` (JSON, the plant's final status).  Exit status 0 for a
 complete bag (or after an interrupt), 3 for an incomplete one.
 
 Run: ``ros2 run r2r_control recorder --ros-args --params-file config/paper_scenario.yaml
@@ -428,13 +430,14 @@ class RecorderNode(StackNode):
         samples = (int(self._end_status.get("samples", 0)) if self._end_status
                    else self.coverage[topics.MEASUREMENT].highest + 1)
         missing = {t: self.coverage[t].count_missing(samples) for t in self._expected}
+        absent = {t: self.coverage[t].count_absent(samples) for t in self._expected}
         reason = self._incomplete_reason
         if not reason and self._end_status is None:
             reason = "the bag ends before the plant reported the end of the run"
         if not reason and any(missing.values()):
             reason = "samples missing: " + summarize(list(missing.items()))
         return {"complete": not reason, "reason": reason, "missing": missing,
-                "samples": samples, "end_status": self._end_status}
+                "absent": absent, "samples": samples, "end_status": self._end_status}
 
     def _finish(self, status: int) -> None:
         info = self.close()
@@ -459,6 +462,10 @@ class RecorderNode(StackNode):
             writer.set_custom_data("r2r.complete", "true" if info["complete"] else "false")
             writer.set_custom_data("r2r.incomplete_reason", info["reason"])
             writer.set_custom_data("r2r.missing", json.dumps(info["missing"]))
+            # samples the producers said they never published (a dropped measurement, an
+            # answer never sent), and the topics the bag must hold every sample of
+            writer.set_custom_data("r2r.absent", json.dumps(info["absent"]))
+            writer.set_custom_data("r2r.expected_topics", json.dumps(self._expected))
             writer.set_custom_data("r2r.end_status", json.dumps(info["end_status"] or {}))
             writer.close()
         except (OSError, BagError) as exc:
