@@ -51,6 +51,8 @@
     loop.linger_timeout: 5.0
     # Once a node says it is shutting down (or got SIGINT/SIGTERM and has stopped its run), it exits within this long, with its status, even if its teardown hangs. [s] Allowed: [0.1, 3600] s. Fixed for a run.
     loop.teardown_timeout: 3.0
+    # A peer counts as gone only when its DDS liveliness is lost (or it left the graph) and nothing came from it for this long of the waiting node's own running time: the lockstep plant then ends the run without its controller (state 'ended', exit 3), the observer and controller end without their plant (exit 3). [s] Allowed: [0.5, 3600] s.
+    loop.peer_timeout: 10.0
     # Samples each producer keeps of every signal topic it publishes, to answer the recorder's repair requests for samples DDS did not deliver (60 s at 1 kHz). Allowed: [100, 1e+08]. Fixed for a run.
     loop.history_depth: 60000
     # 0: normal scheduling. 1-98: the plant, observer and controller processes run every thread under SCHED_FIFO at this priority (what a real drive does; needs root, CAP_SYS_NICE or an rtprio limit, otherwise a warning and normal scheduling). The recorder runs one priority lower: whenever the loop waits, before any normal process. Measured: late commands at 1 kHz 2-17 % -> 0.4-0.85 %. Allowed: [0, 98]. Fixed for a run.
@@ -84,8 +86,6 @@
     plant.wait_for_subscribers: 2
     # Lockstep: also wait until at least one recorder has announced itself ready on /r2r/recorder/status, and for one more /r2r/measurement subscriber per ready recorder, before the first sample (false: start without a recorder). Allowed: any. Fixed for a run.
     plant.wait_for_recorder: true
-    # Lockstep: the run ends (state 'ended', exit 3) when no command has arrived for this long (wall time the plant itself was running) and the controller's /r2r/command publisher has lost its DDS liveliness or left the graph. [s] Allowed: [0.5, 3600] s.
-    plant.peer_timeout: 10.0
     # Lockstep: the run ends (state 'ended', exit 3) when no command for the current sample arrives for this long, even though a live controller exists. [s] Allowed: [1, 86400] s.
     plant.command_wait_timeout: 300.0
     # Lockstep: re-publish the current sample when no command for it arrived within this wall-clock time (lost message or late joiner). [s] Allowed: [0.001, 3600] s.

@@ -197,16 +197,19 @@ def test_any_start_order(order, ros_env, tmp_path):
             assert float(np.max(np.abs(a[col] - b[col]))) <= 1e-12, (group, col)
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "known limitation (measured, not fixed): after a 2 s SIGSTOP of the recorder, the "
-    "deep publisher history (10 000) brings every sample back in about 14 of 15 runs; in "
-    "the others Fast DDS does not repair one topic for the reader that stalled (seen: "
-    "3439 of 4001 estimates missing, also with UDPv4 only): its publisher waits "
-    "loop.linger_timeout for the acknowledgements, warns and exits, and the bag lacks "
-    "those samples"))
-def test_recorder_stall_loses_no_sample(ros_env, tmp_path):
+#: Repetitions of the recorder stall (R2R_STALL_REPEATS; 20 of 20 measured for the README).
+STALL_REPEATS = int(os.environ.get("R2R_STALL_REPEATS", "3"))
+STALL_SECONDS = float(os.environ.get("R2R_STALL_SECONDS", "2.0"))
+
+
+@pytest.mark.parametrize("repeat", range(STALL_REPEATS))
+def test_recorder_stall_loses_no_sample(ros_env, tmp_path, repeat):
     """A recorder that stalls for 2 s of wall time mid-run still records every sample
-    (the loop goes on meanwhile: even on a loaded machine it makes > 100 samples/s)."""
+    (the loop goes on meanwhile: even on a loaded machine it makes > 100 samples/s).
+    Completeness does not rest on DDS alone: Fast DDS sometimes does not repair one topic
+    for the reader that stalled (seen before the repair protocol: 3439 of 4001 estimates
+    missing in about 1 run in 15); the recorder sees the gaps by stamp and asks the
+    producers, which keep ``loop.history_depth`` samples, to re-send them."""
     files = S.param_files("hgdob")
     bag = str(tmp_path / "bag")
     procs = S.start_nodes(files, bag, {"loop.duration": "4.0",
@@ -215,7 +218,7 @@ def test_recorder_stall_loses_no_sample(ros_env, tmp_path):
     try:
         S.wait_for_bag_data(bag, procs)
         os.kill(procs["recorder"].pid, signal.SIGSTOP)
-        time.sleep(2.0)
+        time.sleep(STALL_SECONDS)
         os.kill(procs["recorder"].pid, signal.SIGCONT)
         codes = S.wait_all(procs, 90.0)
     finally:
@@ -225,9 +228,14 @@ def test_recorder_stall_loses_no_sample(ros_env, tmp_path):
     assert codes == {n: 0 for n in S.NODES}, (codes, S.logs_text(tmp_path / "logs"))
     params = S.merged_params(files, **{"loop.duration": 4.0, "recorder.finish_timeout": 10.0})
     data = bagio.read_bag(bag)
-    print(f"[stall] counts {({t: len(data[t]) for t in S.SIGNAL_TOPICS})} of {_samples(params)}")
+    repaired = [line for line in S.logs_text(tmp_path / "logs").splitlines()
+                if "asking for" in line or "bag closed" in line]
+    print(f"[stall] counts {({t: len(data[t]) for t in S.SIGNAL_TOPICS})} of "
+          f"{_samples(params)}; recorder: {repaired}")
     for topic in S.SIGNAL_TOPICS:
         S.assert_stamps_contiguous(data, topic, _period_ns(params), _samples(params))
+    custom = bagio.bag_summary(bag)["custom_data"]
+    assert custom["r2r.complete"] == "true", custom.get("r2r.incomplete_reason")
 
 
 # ----------------------------------------------------------------------------------------
@@ -270,10 +278,13 @@ def _check_interrupted_bag(bag, params):
 
 @pytest.mark.parametrize("inherited", ["default", "ignored"])
 def test_sigint_to_every_node(inherited, ros_env, tmp_path):
-    """SIGINT to each node process mid-run: all exit 0 promptly, the bag is closed.
+    """SIGINT to each node process at once mid-run, as ``ros2 launch`` does on Ctrl-C: all
+    exit 0 promptly, with no FATAL line and no traceback in any log, and the bag is closed
+    with the end of the run in it: the last status is ``ended``, reason ``interrupted``,
+    with the plant's step and sample count, and every sample up to it is in the bag.
 
     ``inherited="ignored"`` starts the nodes with SIGINT at SIG_IGN (as from a
-    non-interactive shell's background job): rclpy.init installs its own SIGINT
+    non-interactive shell's background job): run_node installs its own SIGINT
     handler regardless, so the nodes still stop.
     """
     files = S.param_files("hgdob")
@@ -293,8 +304,19 @@ def test_sigint_to_every_node(inherited, ros_env, tmp_path):
         print(f"[sigint] exit codes {codes} after {time.monotonic() - t0:.2f} s")
     finally:
         S.kill_all(procs)
-    assert codes == {n: 0 for n in S.NODES}, (codes, S.logs_text(tmp_path / "logs"))
-    _check_interrupted_bag(bag, S.merged_params(files, **{"loop.duration": LONG}))
+    logs = S.logs_text(tmp_path / "logs")
+    assert codes == {n: 0 for n in S.NODES}, (codes, logs)
+    assert "FATAL" not in logs and "Traceback" not in logs, logs
+    params = S.merged_params(files, **{"loop.duration": LONG})
+    _check_interrupted_bag(bag, params)
+    last = json.loads(bagio.read_strings(bag, topics.STATUS)[-1][1])
+    assert last["state"] == "ended" and last["reason"] == "interrupted", last
+    data = bagio.read_bag(bag, [topics.MEASUREMENT])
+    assert last["samples"] == last["step"] + 1 == len(data[topics.MEASUREMENT]), last
+    custom = bagio.bag_summary(bag)["custom_data"]
+    assert custom["r2r.complete"] == "true", custom
+    print(f"[sigint] final status in the bag: {last['state']} ({last['reason']}) at step "
+          f"{last['step']}, {last['samples']} samples, bag complete")
 
 
 def test_double_sigint_keeps_bag_readable(ros_env, tmp_path):
@@ -356,6 +378,38 @@ def test_plant_killed_recorder_finishes(ros_env, tmp_path):
     data = bagio.read_bag(bag)
     n = len(data[topics.MEASUREMENT])
     assert n > 0 and np.all(np.isfinite(data[topics.COMMAND].effort))
+
+
+def test_controller_killed_plant_ends_the_run(ros_env, tmp_path):
+    """The stack started node by node (no launcher to notice), controller SIGKILLed
+    mid-run in lockstep: the plant does not re-send its sample for ever.  It ends the
+    run once no command came for ``loop.peer_timeout`` of its own running time and the
+    controller's liveliness is lost -- final status ``ended``, reason "no controller",
+    exit 3 -- and the recorder closes a readable bag marked incomplete (exit 3)."""
+    files = S.param_files("hgdob")
+    bag = str(tmp_path / "bag")
+    procs = S.start_nodes(files, bag, {"loop.duration": repr(LONG),
+                                       "loop.peer_timeout": "3.0"},
+                          ros_env, tmp_path / "logs")
+    try:
+        S.wait_for_bag_data(bag, procs)
+        procs["controller"].kill()
+        t0 = time.monotonic()
+        codes = S.wait_all({n: p for n, p in procs.items() if n != "controller"}, 60.0)
+        waited = time.monotonic() - t0
+    finally:
+        S.kill_all(procs)
+    logs = S.logs_text(tmp_path / "logs")
+    print(f"[controller killed] exit codes {codes} {waited:.1f} s after the kill")
+    assert codes == {"plant": 3, "observer": 0, "recorder": 3}, (codes, logs)
+    assert waited < 3.0 + 20.0, waited
+    last = json.loads(bagio.read_strings(bag, topics.STATUS)[-1][1])
+    assert last["state"] == "ended" and last["reason"].startswith("no controller"), last
+    custom = bagio.bag_summary(bag)["custom_data"]
+    assert custom["r2r.complete"] == "false", custom
+    data = bagio.read_bag(bag, [topics.MEASUREMENT, topics.COMMAND])
+    assert len(data[topics.MEASUREMENT]) == last["samples"], last
+    assert np.all(np.isfinite(data[topics.COMMAND].effort))
 
 
 @pytest.mark.parametrize("target, inherited", [("launcher", "default"),

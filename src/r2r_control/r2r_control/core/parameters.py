@@ -225,6 +225,12 @@ LOOP_PARAMS: Tuple[ParamSpec, ...] = (
        "Once a node says it is shutting down (or got SIGINT/SIGTERM and has stopped its "
        "run), it exits within this long, with its status, even if its teardown hangs.",
        0.1, 3600.0),
+    _d("loop.peer_timeout", 10.0, "s",
+       "A peer counts as gone only when its DDS liveliness is lost (or it left the graph) "
+       "and nothing came from it for this long of the waiting node's own running time: the "
+       "lockstep plant then ends the run without its controller (state 'ended', exit 3), "
+       "the observer and controller end without their plant (exit 3).", 0.5, 3600.0,
+       runtime=True),
     ParamSpec("loop.history_depth", INTEGER, 60000, "",
               "Samples each producer keeps of every signal topic it publishes, to answer the "
               "recorder's repair requests for samples DDS did not deliver (60 s at 1 kHz).",
@@ -277,10 +283,6 @@ PLANT_PARAMS: Tuple[ParamSpec, ...] = (
               "Lockstep: also wait until at least one recorder has announced itself ready on "
               "/r2r/recorder/status, and for one more /r2r/measurement subscriber per ready "
               "recorder, before the first sample (false: start without a recorder)."),
-    _d("plant.peer_timeout", 10.0, "s",
-       "Lockstep: the run ends (state 'ended', exit 3) when no command has arrived for this "
-       "long (wall time the plant itself was running) and the controller's /r2r/command "
-       "publisher has lost its DDS liveliness or left the graph.", 0.5, 3600.0, runtime=True),
     _d("plant.command_wait_timeout", 300.0, "s",
        "Lockstep: the run ends (state 'ended', exit 3) when no command for the current "
        "sample arrives for this long, even though a live controller exists.", 1.0, 86400.0,

@@ -53,6 +53,7 @@ from std_msgs.msg import String
 
 from r2r_control import topics
 from r2r_control.core.parameters import ParameterError
+from r2r_control.ros import early_signals as _early_signals
 from r2r_control.ros.param_table import report_parameter_error
 
 try:  # rclpy >= 7.1 (Jazzy): C++ events executor, much less Python overhead per callback.
@@ -73,9 +74,9 @@ _SPIN_SLICE = 0.1
 _DEFAULT_TEARDOWN = 3.0   # s, when the node has no loop.teardown_timeout
 _HARD_DEADLINE = 8.0      # s after the first signal when nothing else bounds the exit
 
-#: Signals noted by :func:`_note_signal` (numbers, in order of arrival).
-_signals_received: list = []
-_sigint_received = False
+#: Signals noted by the nodes' handler (numbers, in order of arrival); the handler is
+#: installed from the package's first import in a node process (early_signals).
+_signals_received = _early_signals.received
 
 
 def _note_signal(signum, frame) -> None:
@@ -89,10 +90,7 @@ def _note_signal(signum, frame) -> None:
     handler would raise ``KeyboardInterrupt`` at an arbitrary bytecode -- in the
     recorder that could be in the middle of an MCAP chunk write (an unreadable bag).
     """
-    global _sigint_received
-    _signals_received.append(signum)
-    if signum == signal.SIGINT:
-        _sigint_received = True
+    _early_signals.note_signal(signum, frame)
 
 
 def _exit_now(status: int, why: str) -> None:
@@ -243,7 +241,7 @@ QOS_RECORDER_STATUS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
 
 #: ``/r2r/<node>/diagnostics`` publishers: QOS_PUBLISH with AUTOMATIC liveliness and a
 #: 1 s lease: the node's sign of life (a lockstep plant learns within seconds that its
-#: controller died, ``plant.peer_timeout``).  Subscribers asking for no lease (the
+#: controller died, ``loop.peer_timeout``).  Subscribers asking for no lease (the
 #: recorder) match it as before.
 QOS_DIAGNOSTICS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.VOLATILE,
@@ -674,7 +672,7 @@ def run_node(node_class: Callable[..., Node], args: Optional[Sequence[str]] = No
     except SystemExit as exc:  # e.g. exit_on_bad_parameters inside the constructor
         status = exc.code if isinstance(exc.code, int) else 1
     except BaseException as exc:
-        if _sigint_received and (node is None or not node.context.ok()):
+        if signal.SIGINT in _signals_received and (node is None or not node.context.ok()):
             # SIGINT during start-up: the context went down under the constructor
             log.debug(f"stopped by SIGINT ({type(exc).__name__}: {exc})")
             status = 0

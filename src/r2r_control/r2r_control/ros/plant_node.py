@@ -19,7 +19,7 @@ End (``/r2r/status``, latched; exit status):
 
 * ``finished`` after ``loop.duration`` (0);
 * ``ended`` with a reason: the unwinder reached its core, or, in lockstep, the
-  controller is gone -- no command for ``plant.peer_timeout`` s of the plant's own
+  controller is gone -- no command for ``loop.peer_timeout`` s of the plant's own
   running time, and the controller's DDS liveliness (offered by its diagnostics
   publisher) is lost or ``/r2r/command`` has no publisher left -- or no command came
   for ``plant.command_wait_timeout`` s (3);
@@ -143,13 +143,21 @@ class PlantNode(StackNode):
 
     # -- start ------------------------------------------------------------------------------
     def _ready_recorders(self) -> int:
-        """Recorders that said on /r2r/recorder/status that they hear /r2r/measurement."""
-        return sum(1 for state in self._r2r_recorders.values() if state == "ready")
+        """Recorders that said on /r2r/recorder/status that they hear /r2r/measurement,
+        or 0 while another recorder in the graph has not said so yet (it would miss
+        the first samples)."""
+        states = list(self._r2r_recorders.values())
+        ready = states.count("ready")
+        done = states.count("complete") + states.count("closed")
+        if ready < self.count_publishers(topics.RECORDER_STATUS) - done:
+            return 0
+        return ready
 
     def _try_start(self) -> None:
         recorders = self._ready_recorders()
         need = self.params["plant.wait_for_subscribers"] + recorders
-        if self.params["plant.wait_for_recorder"] and recorders == 0:
+        announced = self.count_publishers(topics.RECORDER_STATUS)
+        if (self.params["plant.wait_for_recorder"] or announced) and recorders == 0:
             now = time.monotonic()
             if (now - self._waiting_logged >= 10.0
                     and self.pub_meas.get_subscription_count() >= need):
@@ -317,9 +325,9 @@ class PlantNode(StackNode):
         quiet = self._command_quiet
         p = self.params
         gone = (self._controller_alive == 0 or self.count_publishers(topics.COMMAND) == 0)
-        if quiet >= p["plant.peer_timeout"] and gone:
+        if quiet >= p["loop.peer_timeout"] and gone:
             self._finish("ended", f"no controller: no command for {quiet:.1f} s and "
-                         "the controller's liveliness is lost (plant.peer_timeout)")
+                         "the controller's liveliness is lost (loop.peer_timeout)")
         elif quiet >= p["plant.command_wait_timeout"]:
             self._finish("ended", f"no command for sample {self.plant.step_index} within "
                          f"{quiet:.1f} s (plant.command_wait_timeout)")

@@ -307,6 +307,8 @@ class RecorderNode(StackNode):
             {"id": self.node_id, "topic": topic, "ranges": chunk,
              "period_ns": self.period_ns}))
         self._asked_total += count(chunk)
+        self.get_logger().info(f"asking for {count(chunk)} of {count(missing)} missing "
+                               f"sample(s) of {topic}", throttle_duration_sec=1.0)
 
     def _may_ask_again(self, topic: str, now: float) -> bool:
         """The last request for ``topic`` is over: answered and its samples in (or no
@@ -392,7 +394,13 @@ class RecorderNode(StackNode):
 
     def _start_final_repair(self, now: float) -> None:
         self._phase, self._phase_wall = "repairing", now
-        self._repair_gaps(self._missing_at_end(), now)
+        missing = self._missing_at_end()
+        if missing:
+            self.get_logger().info(
+                f"end of the run ({self._end_status.get('state')}): fetching "
+                + summarize([(t, count(r)) for t, r in missing.items()])
+                + " missing sample(s) from their producers")
+        self._repair_gaps(missing, now)
 
     def _watch_repairing(self, now: float) -> None:
         """Chunk after chunk until nothing is missing, or until no missing sample has
@@ -405,6 +413,11 @@ class RecorderNode(StackNode):
             return
         # a producer that did not answer is dead or stuck: do not wait for it to leave
         self._silent = {t for t in missing if t not in self._done}
+        if missing:
+            self.get_logger().warn(
+                "giving up the repair: nothing came for "
+                f"{self.params['recorder.repair_timeout']:g} s (recorder.repair_timeout); "
+                "still missing " + summarize([(t, count(r)) for t, r in missing.items()]))
         self._phase, self._phase_wall = "draining", now
         self._publish_recorder_status("complete")
 

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import json
+import time
 from typing import Any, Callable, Dict, Optional
 
+from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
 from std_msgs.msg import String
 
 from r2r_control import topics
-from r2r_control.ros.node_runtime import QOS_LATCHED
+from r2r_control.ros.node_runtime import QOS_LATCHED, QOS_STATUS_WATCH
 
 END_STATES = ("finished", "ended")
 
@@ -26,7 +29,15 @@ class StatusFollower:
     """Subscribes to the latched ``/r2r/status``; when the run is over, calls ``on_end``
     (default: the node shuts down once its readers have acknowledged every message it
     published, at least ``grace`` and at most ``linger`` seconds of wall time later; see
-    :meth:`StackNode.shutdown_when_delivered`)."""
+    :meth:`StackNode.shutdown_when_delivered`).
+
+    A plant that is gone without its final status (killed) ends the node too, exit 3:
+    once the plant's ``/r2r/status`` liveliness is lost (or it left the graph) for
+    ``loop.peer_timeout`` of this node's own running time (a stall of this process does
+    not count), which no plant that still publishes can cause.
+    """
+
+    _WATCH = 0.25   # s
 
     def __init__(self, node, on_end: Optional[Callable[[Dict[str, Any]], None]] = None,
                  grace: float = 0.3, before_end: Optional[Callable[[], None]] = None,
@@ -39,6 +50,45 @@ class StatusFollower:
         self._linger = linger
         self._ended = False
         node.create_subscription(String, topics.STATUS, self._on_status, QOS_LATCHED)
+        # the plant's sign of life (a second subscription: the first one also matches
+        # status publishers that offer no lease)
+        self._plant_alive: Optional[int] = None
+        self._plant_seen = False
+        self._gone_for = 0.0
+        self._tick: Optional[float] = None
+        node.create_subscription(String, topics.STATUS, lambda _msg: None, QOS_STATUS_WATCH,
+                                 event_callbacks=SubscriptionEventCallbacks(
+                                     liveliness=self._on_liveliness))
+        self._timer = node.create_timer(self._WATCH, self._watch,
+                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _on_liveliness(self, event) -> None:
+        self._plant_alive = event.alive_count
+        if event.alive_count > 0:
+            self._plant_seen = True
+
+    def _watch(self) -> None:
+        now = time.monotonic()
+        last, self._tick = self._tick, now
+        if self._ended:
+            self._timer.cancel()
+            return
+        if last is None:
+            return
+        gone = self._plant_seen and (self._plant_alive == 0
+                                     or self.node.count_publishers(topics.STATUS) == 0)
+        self._gone_for = self._gone_for + min(now - last, 2 * self._WATCH) if gone else 0.0
+        timeout = float((getattr(self.node, "params", None) or {}).get("loop.peer_timeout",
+                                                                        10.0))
+        if self._gone_for >= timeout:
+            self._ended = True
+            self.node.get_logger().error(
+                f"the plant is gone without a final status (its liveliness lost for "
+                f"{self._gone_for:.1f} s, loop.peer_timeout): ending")
+            if self._before_end is not None:
+                self._before_end()
+            self.node.shutdown_when_delivered(3, "the plant is gone", max_wait=self._linger,
+                                              min_wait=self._grace)
 
     def _on_status(self, msg: String) -> None:
         self.latest = parse_status(msg.data)
