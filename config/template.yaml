@@ -48,7 +48,7 @@
     # 'lockstep': the plant advances one sample only when the torque command for the current sample has arrived (reproducible, as fast as the nodes go); 'realtime': every node runs on wall-clock time at loop.rate_hz. Allowed: one of 'lockstep', 'realtime'. Fixed for a run.
     loop.mode: "lockstep"
     # At the end of a run, the plant, observer and controller exit once every reader (the recorder) has acknowledged every message they published, but at most this long after the end (a stopped or dead reader). [s] Allowed: [0, 3600] s. Fixed for a run.
-    loop.linger_timeout: 5.0
+    loop.linger_timeout: 10.0
     # Once a node says it is shutting down (or got SIGINT/SIGTERM and has stopped its run), it exits within this long, with its status, even if its teardown hangs. [s] Allowed: [0.1, 3600] s. Fixed for a run.
     loop.teardown_timeout: 3.0
     # A peer counts as gone only when its DDS liveliness is lost (or it left the graph) and nothing came from it for this long of the waiting node's own running time: the lockstep plant then ends the run without its controller (state 'ended', exit 3), the observer and controller end without their plant (exit 3). [s] Allowed: [0.5, 3600] s.
@@ -225,7 +225,7 @@
     # Comma-separated topics that must have a publisher before the recorder subscribes to /r2r/measurement (and so lets a lockstep plant start): nothing of the run is missed. Empty: record whatever comes. Allowed: any. Fixed for a run.
     recorder.wait_for_topics: "/r2r/command,/r2r/disturbance_estimate,/r2r/controller/internals,/r2r/truth"
     # After the plant reports the end of the run, the recorder closes the bag once every measurement is in and the other nodes have left (they leave when the recorder has acknowledged all they sent, see loop.linger_timeout), or at the latest after this long (wall clock). Keep it above loop.linger_timeout. [s] Allowed: (0, 3600] s. Fixed for a run.
-    recorder.finish_timeout: 10.0
+    recorder.finish_timeout: 15.0
     # The plant counts as gone (bag closed, marked incomplete, exit 3) only when its /r2r/status liveliness is lost (or it left the graph) and no measurement has arrived for this long of the recorder's own running time (a stalled recorder does not count its stall). [s] Allowed: [0.5, 3600] s. Fixed for a run.
     recorder.producer_timeout: 3.0
     # How long the recorder waits for the producers to answer a request for samples missing from the bag (samples DDS did not deliver). [s] Allowed: [0.1, 3600] s. Fixed for a run.

@@ -212,9 +212,7 @@ def test_recorder_stall_loses_no_sample(ros_env, tmp_path, repeat):
     producers, which keep ``loop.history_depth`` samples, to re-send them."""
     files = S.param_files("hgdob")
     bag = str(tmp_path / "bag")
-    procs = S.start_nodes(files, bag, {"loop.duration": "4.0",
-                                       "recorder.finish_timeout": "10.0"},  # it will wait
-                          ros_env, tmp_path / "logs")
+    procs = S.start_nodes(files, bag, {"loop.duration": "4.0"}, ros_env, tmp_path / "logs")
     try:
         S.wait_for_bag_data(bag, procs)
         os.kill(procs["recorder"].pid, signal.SIGSTOP)
@@ -226,7 +224,7 @@ def test_recorder_stall_loses_no_sample(ros_env, tmp_path, repeat):
             os.kill(procs["recorder"].pid, signal.SIGCONT)
         S.kill_all(procs)
     assert codes == {n: 0 for n in S.NODES}, (codes, S.logs_text(tmp_path / "logs"))
-    params = S.merged_params(files, **{"loop.duration": 4.0, "recorder.finish_timeout": 10.0})
+    params = S.merged_params(files, **{"loop.duration": 4.0})
     data = bagio.read_bag(bag)
     repaired = [line for line in S.logs_text(tmp_path / "logs").splitlines()
                 if "asking for" in line or "bag closed" in line]

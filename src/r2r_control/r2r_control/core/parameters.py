@@ -217,7 +217,7 @@ LOOP_PARAMS: Tuple[ParamSpec, ...] = (
               "the current sample has arrived (reproducible, as fast as the nodes go); "
               "'realtime': every node runs on wall-clock time at loop.rate_hz.",
               choices=("lockstep", "realtime")),
-    _d("loop.linger_timeout", 5.0, "s",
+    _d("loop.linger_timeout", 10.0, "s",
        "At the end of a run, the plant, observer and controller exit once every reader "
        "(the recorder) has acknowledged every message they published, but at most this "
        "long after the end (a stopped or dead reader).", 0.0, 3600.0),
@@ -479,7 +479,7 @@ RECORDER_PARAMS: Tuple[ParamSpec, ...] = (
               "Comma-separated topics that must have a publisher before the recorder subscribes "
               "to /r2r/measurement (and so lets a lockstep plant start): nothing of the run is "
               "missed. Empty: record whatever comes."),
-    _d("recorder.finish_timeout", 10.0, "s",
+    _d("recorder.finish_timeout", 15.0, "s",
        "After the plant reports the end of the run, the recorder closes the bag once every "
        "measurement is in and the other nodes have left (they leave when the recorder has "
        "acknowledged all they sent, see loop.linger_timeout), or at the latest after this "

@@ -135,6 +135,7 @@ class RecorderNode(StackNode):
         self._asked: Dict[str, List[List[int]]] = {}   # topic -> ranges of that request
         self._asked_total = 0
         self._last_repair_wall = 0.0
+        self._statuses_seen: set = set()
         self._repair_upto: Dict[str, int] = {}    # topic -> index bound of the next pass
         self._done: Dict[str, Dict[str, Any]] = {}
         self._end_status: Optional[Dict[str, Any]] = None
@@ -238,6 +239,10 @@ class RecorderNode(StackNode):
                         self._latest_sample_ns = stamp
             else:
                 stamp = self._latest_sample_ns
+                if is_status:
+                    if raw in self._statuses_seen:
+                        return      # heard on both channels (see RepairChannel)
+                    self._statuses_seen.add(raw)
             try:
                 self.writer.write_raw(topic, stamp, raw)
             except (OSError, BagError) as exc:
@@ -284,15 +289,19 @@ class RecorderNode(StackNode):
                 f"{done.get('node')}'s history (loop.history_depth)")
 
     # -- repair -----------------------------------------------------------------------------
-    def _request_repair(self, topic: str, missing: List[List[int]]) -> None:
-        """Ask the producer of ``topic`` for the first ``_REPAIR_CHUNK`` missing samples
-        (a burst of thousands overflows the transport and then waits for DDS's own slow
-        repair; chunk by chunk each one arrives at once)."""
+    def _open_repair_channel(self) -> RepairChannel:
         if self._repair is None:
             self._repair = RepairChannel(
                 f"{self.get_name()}_repair_{os.getpid()}",
                 lambda t: self._callback(t, topics.JOINT_STATE, repair=True),
-                self._on_repair_done)
+                self._on_repair_done, self._callback(topics.STATUS, topics.STRING))
+        return self._repair
+
+    def _request_repair(self, topic: str, missing: List[List[int]]) -> None:
+        """Ask the producer of ``topic`` for the first ``_REPAIR_CHUNK`` missing samples
+        (a burst of thousands overflows the transport and then waits for DDS's own slow
+        repair; chunk by chunk each one arrives at once)."""
+        self._open_repair_channel()
         chunk, left = [], self._REPAIR_CHUNK
         for a, b in missing:
             if left <= 0:
@@ -352,6 +361,13 @@ class RecorderNode(StackNode):
         now = time.monotonic()
         last, self._last_tick = self._last_tick, now
         dt = 0.0 if last is None else min(now - last, 2 * self._WATCH)  # own stall: 1 tick
+        if last is not None and now - last >= 1.0 and self.writer is not None:
+            # this process was stopped or starved: what the old DDS channels bring may be
+            # incomplete from now on (see RepairChannel); the new one also hears the
+            # plant's latched status
+            self.get_logger().warn(f"this recorder was stalled for {now - last:.1f} s: "
+                                   "opening a fresh channel for repairs")
+            self._open_repair_channel()
         if self.writer is None:
             self._watch_timer.cancel()
             return

@@ -28,7 +28,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from r2r_control import topics
-from r2r_control.ros.node_runtime import QOS_REPAIR, QOS_REPAIR_CONTROL
+from r2r_control.ros.node_runtime import QOS_LATCHED, QOS_REPAIR, QOS_REPAIR_CONTROL
 
 
 class RepairChannel:
@@ -43,10 +43,15 @@ class RepairChannel:
         ``topic`` (called with the serialized bytes).
     on_done : callable
         Called with each ``/r2r/repair/done`` message (std_msgs/String).
+    on_status : callable, optional
+        Called with the serialized ``/r2r/status`` messages (latched: the newest one at
+        once), so that a recorder whose old channel from the plant died still learns
+        the end of the run.
     """
 
     def __init__(self, name: str, on_sample: Callable[[str], Callable[[bytes], None]],
-                 on_done: Callable[[String], None]):
+                 on_done: Callable[[String], None],
+                 on_status: Optional[Callable[[bytes], None]] = None):
         self.context = rclpy.Context()
         rclpy.init(args=[], context=self.context,
                    signal_handler_options=SignalHandlerOptions.NO)
@@ -57,6 +62,9 @@ class RepairChannel:
                       for t in topics.SIGNAL_TOPICS]
         self.node.create_subscription(String, topics.REPAIR_DONE, on_done,
                                       QOS_REPAIR_CONTROL)
+        if on_status is not None:
+            self.node.create_subscription(String, topics.STATUS, on_status, QOS_LATCHED,
+                                          raw=True)
         self._pub = self.node.create_publisher(String, topics.REPAIR_REQUEST,
                                                QOS_REPAIR_CONTROL)
         self._executor = SingleThreadedExecutor(context=self.context)
