@@ -142,7 +142,6 @@ class RecorderNode(StackNode):
         self._end_wall = 0.0
         self._phase = "recording"   # -> repairing -> draining -> closed
         self._phase_wall = 0.0
-        self._repair_rounds = 0
         self._silent: set = set()      # topics whose producer did not answer a repair
         self._interrupted_wall: Optional[float] = None
         self._incomplete_reason = ""
@@ -160,6 +159,20 @@ class RecorderNode(StackNode):
         self.pub_status = self.create_publisher(String, topics.RECORDER_STATUS,
                                                 QOS_RECORDER_STATUS)
         self._repair: Optional[RepairChannel] = None    # created at the first gap
+        self.when_matched(self._subscribe_all(wait_for), self._subscribe_measurements)
+        self._publish_recorder_status("starting")
+        # a plant that ends without a final status we heard (killed) must not leave the
+        # recorder waiting for ever
+        self._plant_seen = False
+        self._plant_lost = False
+        self._watch_timer = self.create_timer(self._WATCH, self._watch, clock=self.steady)
+        self.get_logger().info(f"recording {len(topics.RECORDED_TOPICS)} topics to {self.path} "
+                               f"({p['recorder.storage']})")
+
+    # -- subscriptions --------------------------------------------------------------------
+    def _subscribe_all(self, wait_for: List[str]) -> list:
+        """Add every recorded topic to the bag and subscribe to all but the measurements;
+        returns the subscriptions of ``wait_for``."""
         needed = []
         for topic, msgtype in topics.RECORDED_TOPICS.items():
             latched = topic in topics.LATCHED_TOPICS
@@ -181,17 +194,8 @@ class RecorderNode(StackNode):
                                            event_callbacks=events)
             if topic in wait_for:
                 needed.append(sub)
-        self.when_matched(needed, self._subscribe_measurements)
-        self._publish_recorder_status("starting")
-        # a plant that ends without a final status we heard (killed) must not leave the
-        # recorder waiting for ever
-        self._plant_seen = False
-        self._plant_lost = False
-        self._watch_timer = self.create_timer(self._WATCH, self._watch, clock=self.steady)
-        self.get_logger().info(f"recording {len(topics.RECORDED_TOPICS)} topics to {self.path} "
-                               f"({p['recorder.storage']})")
+        return needed
 
-    # -- subscriptions --------------------------------------------------------------------
     def _subscribe_measurements(self) -> None:
         self.create_subscription(JointState, topics.MEASUREMENT,
                                  self._callback(topics.MEASUREMENT, topics.JOINT_STATE),
@@ -504,7 +508,8 @@ class RecorderNode(StackNode):
         summary = ", ".join(f"{t} {n}" for t, n in self.counts.items() if n)
         self.get_logger().info(
             f"bag closed: {self.path} ({summary}; {self.duplicates} re-sent samples "
-            f"skipped, {self.repaired} repaired)"
+            f"skipped, {self.repaired} repaired of {self._asked_total} asked for, "
+            f"{self.bad_messages} unreadable messages dropped)"
             + ("" if info["complete"] else f"; INCOMPLETE: {info['reason']}"))
         return info
 
