@@ -211,8 +211,8 @@
     safety.resume_tension_rate: 100.0
     # Resume after a gap: the tension set point is never more than this ahead of the measured tension, so a slack web is taken up, and starts to carry tension, at a bounded rate (about resume_tension_rate + controller.k_T2 times this, in N/s). [N] Allowed: (0, 1e+06] N.
     safety.resume_tension_band: 10.0
-    # Resume after a gap: each torque command differs from the previous one (the first from the applied torque the measurement carries) by at most this times the sample period, until the set point has caught up and no torque is limited. [N m/s] Allowed: (0, 1e+06] N m/s.
-    safety.resume_torque_rate: 1000.0
+    # Resume after a gap: until the slack is taken up, each torque command differs from the previous one (the first from the applied torque the measurement carries) by at most this times the sample period, and from the applied torque by at most 5 such steps. [N m/s] Allowed: (0, 1e+06] N m/s.
+    safety.resume_torque_rate: 2000.0
     # Resume after a gap: the slack detector re-arms once the web carries tension again; a web that does not within this long (sample time) is taken as broken (safe action). [s] Allowed: (0, 3600] s.
     safety.resume_takeup_time: 5.0
     # Resume after a gap: the disturbance estimates, left out until the set point has caught up and the web is taut, are faded back in linearly over this long. [s] Allowed: [0, 3600] s.

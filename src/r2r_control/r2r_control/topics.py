@@ -83,7 +83,7 @@ DIAGNOSTIC_LABELS = {
               "dropped_samples", "web_broken"),
     "observer": ("bad_measurements", "bad_internals"),
     "controller": ("bad_measurements", "bad_estimates", "fallback_steps", "stale_events",
-                   "nonfinite_outputs", "safe_mode"),
+                   "nonfinite_outputs", "safe_mode", "stall_events", "resume_events"),
 }
 
 #: Every topic a run records, with its type.

@@ -32,6 +32,14 @@ measurement:
   points are piecewise linear).
 
 dW_rd/dt is exact: v_ref is piecewise linear and dr_r/dt follows eq. 12.
+
+After a gap in the data (real time: this controller stalled, or its measurements were
+lost or stale) the first commands are computed under the bumpless resume rule of
+:class:`~r2r_control.core.safety.ResumeGuard`: the tension set point restarts from the
+measured tension, the torques are rate-limited from the torques actually applied, and
+the disturbance estimates stay out until the slack is taken up (then they are faded in;
+d_T_hat is never used on a slack web).  Without a gap (lockstep, in process) the guard
+never acts.
 """
 
 from __future__ import annotations
@@ -42,7 +50,7 @@ from typing import Any, Mapping, NamedTuple, Optional
 from .model import R2RModel, R2RParameters
 from .observers import DisturbanceEstimate, ZERO_ESTIMATE
 from .plant import Measurement, sample_period
-from .safety import SafetyLimits, SafetySupervisor, supervise
+from .safety import ResumeGuard, SafetyLimits, SafetySupervisor, supervise
 from .signals import PiecewiseLinear
 
 SIGN = "sign"
@@ -139,13 +147,20 @@ class CascadedSMC:
     safety : SafetySupervisor, optional
         Slack/broken-web detection; while it is in its safe action the torques are ramped
         to zero instead of the SMC law (``safe_mode`` = 1 in the output).
+    resume : ResumeGuard, optional
+        Bumpless resume after a gap in the data (default: one with the safety limits when
+        ``safety`` is given, none without).
     """
 
     def __init__(self, nominal: R2RParameters, gains: SMCGains,
                  tension_ref: PiecewiseLinear, line_speed_ref: PiecewiseLinear,
-                 safety: Optional[SafetySupervisor] = None):
+                 safety: Optional[SafetySupervisor] = None,
+                 resume: Optional[ResumeGuard] = None):
         self.model = R2RModel(nominal)
         self.safety = safety
+        if resume is None and safety is not None:
+            resume = ResumeGuard(safety.limits, safety.period)
+        self.resume = resume
         self._last_torques = (0.0, 0.0)
         self.gains = gains
         self.tension_ref = tension_ref
@@ -179,6 +194,12 @@ class CascadedSMC:
         T_ref, dT_ref = self.tension_ref.value_and_slope(t)
         v_ref, dv_ref = self.line_speed_ref.value_and_slope(t)
         use_sign = g.switching == SIGN
+        rs = self.resume
+        resuming = rs is not None and rs.due(m, self.safety)
+        if resuming:    # bumpless resume after a gap (ResumeGuard rules 1 and 3)
+            T_ref, dT_ref = rs.tension_setpoint(t, T, T_ref, dT_ref)
+            w = rs.weight
+            d_T, d_u, d_r = (0.0 if rs.slack(T) else w * d_T), w * d_u, w * d_r
 
         # 1. rewinder speed loop (eqs. 28, 36-37, 62/72)
         W_rd = v_ref / r_r
@@ -188,6 +209,8 @@ class CascadedSMC:
         M_r_raw = (-f_r - d_r + dW_rd - g.k_r1 * sw_r - g.k_r2 * S_r) / g_r
         lim_r = self._lim_r
         M_r = min(max(M_r_raw, -lim_r), lim_r)
+        if resuming:
+            M_r = rs.limit_r(M_r)       # (rule 2) before dW_ud, which uses the M_r sent
 
         # 2. tension loop -> virtual unwinder speed (eqs. 26, 31-32, 60/70)
         S_T = T - T_ref
@@ -216,9 +239,14 @@ class CascadedSMC:
         M_u_raw = (-f_u - d_u + dW_ud - g.k_u1 * sw_u - g.k_u2 * S_u) / g_u
         lim_u = self._lim_u
         M_u = min(max(M_u_raw, -lim_u), lim_u)
+        if resuming:
+            M_u = rs.limit_u(M_u)
+            rs.check_takeup(t, self.safety)
 
-        M_u, M_r, safe = supervise(self.safety, t, T, M_u, M_r, self._last_torques,
+        M_u, M_r, safe = supervise(self.safety, t, T, M_u, M_r, (m.torque_u, m.torque_r),
                                    "controller")
+        if resuming:
+            rs.finish(t, M_u, M_r, self.safety)
         self._last_torques = (M_u, M_r)
         return ControlOutput(t, M_u, M_r, S_T, S_u, S_r, W_ud, dW_ud, W_rd, dW_rd,
                              T_ref, v_ref, M_u_raw, M_r_raw, safe)

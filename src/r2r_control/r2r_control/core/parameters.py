@@ -453,11 +453,11 @@ SAFETY_PARAMS: Tuple[ParamSpec, ...] = (
        "measured tension, so a slack web is taken up, and starts to carry tension, at a "
        "bounded rate (about resume_tension_rate + controller.k_T2 times this, in N/s).",
        0.0, 1e6, positive=True, runtime=True),
-    _d("safety.resume_torque_rate", 1000.0, "N m/s",
-       "Resume after a gap: each torque command differs from the previous one (the first "
-       "from the applied torque the measurement carries) by at most this times the sample "
-       "period, until the set point has caught up and no torque is limited.", 0.0, 1e6,
-       positive=True, runtime=True),
+    _d("safety.resume_torque_rate", 2000.0, "N m/s",
+       "Resume after a gap: until the slack is taken up, each torque command differs from "
+       "the previous one (the first from the applied torque the measurement carries) by at "
+       "most this times the sample period, and from the applied torque by at most 5 such "
+       "steps.", 0.0, 1e6, positive=True, runtime=True),
     _d("safety.resume_takeup_time", 5.0, "s",
        "Resume after a gap: the slack detector re-arms once the web carries tension again; "
        "a web that does not within this long (sample time) is taken as broken (safe "

@@ -15,6 +15,10 @@ What a drive engineer would commission on a line today, to compare the SMC famil
   ``M_u = r_u T - b_u w_u + a w rho r_u^3 w_u^2 - J_u (dW_ud + kp_s e_u + ki_s int e_u)``.
 * **Torque limits with anti-windup**: an integrator is frozen while its drive saturates
   (conditional integration).
+* **Resume after a gap** (real time): the same bumpless rule as the SMC
+  (:class:`~r2r_control.core.safety.ResumeGuard`); the integrators restart from zero (what
+  they held belonged to a state that is gone) and are frozen while a torque is
+  rate-limited.
 
 Fair tuning (defaults): the proportional gains equal the SMC's linear gains
 (kp = k_T2 = k_u2 = k_r2 = 100 1/s) and the integral gains place a critically damped
@@ -32,7 +36,7 @@ from .controller import ControlOutput
 from .model import R2RModel, R2RParameters
 from .observers import DisturbanceEstimate
 from .plant import Measurement, sample_period
-from .safety import SafetyLimits, SafetySupervisor, supervise
+from .safety import ResumeGuard, SafetyLimits, SafetySupervisor, supervise
 from .signals import PiecewiseLinear
 
 
@@ -61,7 +65,8 @@ class PIController:
 
     def __init__(self, nominal: R2RParameters, gains: PIGains, tension_ref: PiecewiseLinear,
                  line_speed_ref: PiecewiseLinear, period: float,
-                 safety: Optional[SafetySupervisor] = None):
+                 safety: Optional[SafetySupervisor] = None,
+                 resume: Optional[ResumeGuard] = None):
         self.model = R2RModel(nominal)
         self.params = nominal
         self.gains = gains
@@ -69,6 +74,9 @@ class PIController:
         self.line_speed_ref = line_speed_ref
         self.period = float(period)
         self.safety = safety
+        if resume is None and safety is not None:
+            resume = ResumeGuard(safety.limits, safety.period)
+        self.resume = resume
         self._lim_u = nominal.unwinder.torque_limit
         self._lim_r = nominal.rewinder.torque_limit
         self._es = nominal.web.stiffness
@@ -100,6 +108,13 @@ class PIController:
         b_u, b_r = self.params.unwinder.friction, self.params.rewinder.friction
         T_ref, _ = self.tension_ref.value_and_slope(m.t)
         v_ref, dv_ref = self.line_speed_ref.value_and_slope(m.t)
+        rs = self.resume
+        resuming = rs is not None and rs.due(m, self.safety)
+        if resuming:    # bumpless resume after a gap (ResumeGuard)
+            if rs.started:
+                self._i_T = self._i_u = self._i_r = 0.0
+            T_ref, _ = rs.tension_setpoint(m.t, T, T_ref, 0.0)
+            hold_T = rs.slack(T)     # no tension integration while a slack web is taken up
 
         # rewinder: speed PI with feed-forward
         W_rd = v_ref / r_r
@@ -108,6 +123,8 @@ class PIController:
         ff_r = r_r * T + b_r * w_r + self._awr * r_r ** 3 * w_r * w_r
         M_r_raw = ff_r + J_r * (dW_rd + g.kp_speed * e_r + g.ki_speed * self._i_r)
         M_r = min(max(M_r_raw, -self._lim_r), self._lim_r)
+        if resuming:
+            M_r = rs.limit_r(M_r)
 
         # unwinder: tension PI trims the speed reference around the equilibrium of eq. 1
         S_T = T - T_ref
@@ -122,16 +139,23 @@ class PIController:
         ff_u = r_u * T - b_u * w_u + self._awr * r_u ** 3 * w_u * w_u
         M_u_raw = ff_u - J_u * (dW_ud + g.kp_speed * e_u + g.ki_speed * self._i_u)
         M_u = min(max(M_u_raw, -self._lim_u), self._lim_u)
+        if resuming:
+            M_u = rs.limit_u(M_u)
+            rs.check_takeup(m.t, self.safety)
 
-        # integrators with anti-windup (frozen while the drive saturates)
+        # integrators with anti-windup (frozen while the drive saturates or, resuming,
+        # while its torque is rate-limited)
         if M_r == M_r_raw:
             self._i_r += h * e_r
         if M_u == M_u_raw:
             self._i_u += h * e_u
-            self._i_T += h * S_T
+            if not (resuming and hold_T):
+                self._i_T += h * S_T
 
-        M_u, M_r, safe = supervise(self.safety, m.t, T, M_u, M_r, self._last_torques,
+        M_u, M_r, safe = supervise(self.safety, m.t, T, M_u, M_r, (m.torque_u, m.torque_r),
                                    "PI controller")
+        if resuming:
+            rs.finish(m.t, M_u, M_r, self.safety)
         self._last_torques = (M_u, M_r)
         return ControlOutput(m.t, M_u, M_r, S_T, w_u - W_ud, w_r - W_rd, W_ud, dW_ud, W_rd,
                              dW_rd, T_ref, v_ref, M_u_raw, M_r_raw, safe)

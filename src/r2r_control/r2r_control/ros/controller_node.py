@@ -13,6 +13,22 @@ resumes compensation as soon as estimates arrive again.  In real time the newest
 estimate is used if it is at most ``controller.observer_timeout`` older (in sample
 time) than the measurement.
 
+Real time, gaps (``docs/resume_after_gap.md``):
+
+* **Its own stall.**  The stale check runs on a steady timer every sample period.  A tick
+  that comes more than ``safety.measurement_timeout / 2`` after the previous one means
+  that this node itself was stopped (SIGSTOP, a long GC pause, swapping), not that its
+  inputs went stale: it says so ("this node was stalled for X s"), does not declare the
+  measurements stale, and gives the data queued meanwhile time to be processed first (as
+  long as the stall, between ``safety.measurement_timeout`` and 1 s; once per stall: a
+  node that keeps stalling without hearing a measurement is stale after all).
+* **Stale measurements** (none for ``safety.measurement_timeout`` of wall time): one
+  ``stale_events``, the torques ramped to zero from the last command; when measurements
+  return, control resumes.
+* **Resume.**  After either, and whenever the measurement stamps jump by more than
+  ``safety.measurement_timeout``, the first commands follow the bumpless resume rule of
+  :class:`~r2r_control.core.safety.ResumeGuard` (``resume_events`` counts them).
+
 Run: ``ros2 run r2r_control controller --ros-args --params-file config/paper_scenario.yaml``
 """
 
@@ -76,6 +92,11 @@ class ControllerNode(StackNode):
         self._latest_estimate = None        # (stamp, estimate)
         self._last_stamp: Optional[int] = None
         self._last_out = None               # cached (command, internals) bytes
+        self._last_tick_wall: Optional[float] = None   # previous stale-check tick
+        self._grace_from: Optional[float] = None       # after its own stall (see _check_stale)
+        self._grace = 0.0
+        self._events_logged = 0             # ResumeGuard events already logged
+        self._interrupted = False           # SIGINT/SIGTERM: the run is over for us
         self._timer = self.create_timer(0.01, self._check_timeout,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
         if not self.lockstep:
@@ -87,6 +108,13 @@ class ControllerNode(StackNode):
             f"switching {self.params['controller.switching']}, "
             f"observer {'used' if self.params['controller.use_observer'] else 'not used'}, "
             f"{self.params['loop.mode']}")
+
+    def on_interrupt(self, signum: int) -> None:
+        """SIGINT/SIGTERM: stop watching for stale measurements (the run is over; while
+        the node lingers for its readers, no measurement comes and none is needed), then
+        end in order (StackNode)."""
+        self._interrupted = True
+        super().on_interrupt(signum)
 
     # -- parameters ---------------------------------------------------------------------
     @property
@@ -100,6 +128,8 @@ class ControllerNode(StackNode):
             self.limits = SafetyLimits.from_flat(p)
             if self.smc.safety is not None:
                 self.smc.safety.limits = self.limits
+            if self.smc.resume is not None:
+                self.smc.resume.limits = self.limits
         if isinstance(self.smc, PIController):
             if any(k.startswith("controller.pi.") for k in changed):
                 self.smc.gains = PIGains.from_flat(p)
@@ -142,7 +172,9 @@ class ControllerNode(StackNode):
             self._stale = False
             if self.smc.safety is not None and self.smc.safety.reason == "measurements stale":
                 self.smc.safety.leave()
-            self.get_logger().info("measurements are back: control resumed")
+            if self.smc.resume is not None:
+                self.smc.resume.request("stale measurements")
+            self.get_logger().info("measurements are back: control resumed (bumpless)")
         if stamp == self._last_stamp and self._last_out is not None:
             cmd, internals = self._last_out   # a re-sent sample: same answer
             self.pub_cmd.publish(cmd)
@@ -206,7 +238,15 @@ class ControllerNode(StackNode):
             return
         if out.safe_mode and not was_safe:
             self.get_logger().error(f"safe action: {self.smc.safety.reason}; torques ramped "
-                                    f"to zero at {self.limits.torque_ramp:g} N m/s")
+                                    f"to zero at {self.limits.torque_ramp:g} N m/s from the "
+                                    f"applied {m.torque_u:.4g} / {m.torque_r:.4g} N m")
+        rs = self.smc.resume
+        if rs is not None and len(rs.events) > self._events_logged:
+            for _t, text in rs.events[self._events_logged:]:
+                if text.startswith("resuming"):
+                    self.diag.bump("resume_events")
+                self.get_logger().warn(text)
+            self._events_logged = len(rs.events)
         self.diag.set("safe_mode", out.safe_mode)
         cmd = command_bytes(stamp, out.torque_u, out.torque_r)
         internals = internals_bytes(stamp, out)
@@ -217,19 +257,51 @@ class ControllerNode(StackNode):
         self.diag.publish_if_changed(stamp)
 
     def _check_stale(self) -> None:
-        """Real time: no measurement for safety.measurement_timeout -> safe action."""
-        if self._last_meas_wall is None or self.status.ended:
-            return
-        age = time.perf_counter() - self._last_meas_wall
-        if age < self.params["safety.measurement_timeout"]:
-            return
+        """Real time: no measurement for safety.measurement_timeout -> safe action, unless
+        it was this node that stood still (see the module docstring)."""
         now = time.perf_counter()
+        tick_gap = None if self._last_tick_wall is None else now - self._last_tick_wall
+        self._last_tick_wall = now
+        if self._last_meas_wall is None or self.status.ended or self._interrupted:
+            return
+        timeout = self.params["safety.measurement_timeout"]
+        if (tick_gap is not None and tick_gap > 0.5 * timeout
+                and (self._grace_from is None or self._last_meas_wall > self._grace_from)):
+            # this tick is late by far more than a loaded machine delays a timer: the node
+            # itself was stopped.  The plant ran on (and, after plant.command_timeout, at
+            # zero torque), and whatever arrived meanwhile is queued: process it first.
+            self._grace_from = now
+            # DDS needs a moment to deliver to a reader that stood still (0.1-0.25 s
+            # measured after a 3 s SIGSTOP): as long as the stall, 1 s at most
+            self._grace = max(timeout, min(tick_gap, 1.0))
+            self.diag.bump("stall_events")
+            self.diag.publish_if_changed()
+            self.get_logger().warn(
+                f"this node was stalled for {tick_gap:.3g} s (its stale-check timer came "
+                "that late): not declaring the measurements stale; processing the queued "
+                "data first, then resuming bumplessly")
+            if self.smc.resume is not None:
+                self.smc.resume.request(f"a {tick_gap:.3g} s stall of this node")
+            return
+        since, limit = self._last_meas_wall, timeout
+        if self._grace_from is not None and self._grace_from > since:
+            since, limit = self._grace_from, self._grace
+        age = now - since
+        if age < limit:
+            return
         if not self._stale:
             self._stale = True
             self._ramp_wall = None
             self.diag.bump("stale_events")
-            self.get_logger().error(f"no measurement for {age:.3g} s: safe action (torques "
-                                    "ramped to zero) until measurements return")
+            after_stall = since != self._last_meas_wall
+            self.get_logger().error(
+                f"no measurement for {now - self._last_meas_wall:.3g} s"
+                + (f" ({age:.3g} s since this node's own stall)" if after_stall else "")
+                + ": safe action (torques ramped to zero) until measurements return")
+            if after_stall:
+                # the last commands are from before the stall: the drives have long timed
+                # them out (plant.command_timeout), so the ramp starts from what they apply
+                self.smc._last_torques = (0.0, 0.0)
             if self.smc.safety is not None:
                 self.smc.safety.enter("measurements stale")
         if self.smc.safety is not None:

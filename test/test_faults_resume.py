@@ -1,0 +1,158 @@
+"""Resuming after a stall is safe (issue 10): the controller process SIGSTOPped mid-run.
+
+Real processes (plant, HGDOB observer, controller, recorder) in real time at 1 kHz, the
+paper scenario.  3 s into the run the controller is stopped (SIGSTOP) for 3 s of wall
+time, then continued (SIGCONT).  Meanwhile the plant runs on: after
+``plant.command_timeout`` it applies zero torque (stale commands, by design) and the web
+goes slack.  Before issue 10 the resumed controller declared its measurements stale
+(it was the controller that had stopped), then sent saturated torques [20, -20] N m
+to the slack web, and the slack safe action ramped down from there: the web broke at
+500.9 N in one run and peaked at 250 N in another.
+
+Checked, 5 repetitions: the controller says that it was stalled itself ("this node was
+stalled for X s", ``stall_events``) and resumes bumplessly (``resume_events``; the rule:
+``core.safety.ResumeGuard``, ``docs/resume_after_gap.md``); its first commands after the
+stall are within one rate step of the applied torques and never saturated; after the
+resume the tension never exceeds the set point + 20 % (60 N); the web never breaks.
+
+The fast core tests of the same rule are in ``test_core_resume.py``.
+"""
+
+import json
+import os
+import re
+import signal
+import sys
+import time
+
+import numpy as np
+import pytest
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(HERE, "helpers"))
+sys.path.insert(0, os.path.join(HERE, "..", "src", "r2r_control"))
+
+from r2r_control import topics  # noqa: E402
+from r2r_control.bagio import read_bag, read_strings  # noqa: E402
+
+from faults_stack import (HGDOB, RECORDER_LOSS, Watcher, node_env,  # noqa: E402
+                          recorder_loss, start_stack)
+
+PERIOD = 1e-3
+STALL_AT = 3.0        # s of sample time
+STALL = 3.0           # s of wall time
+DURATION = float(os.environ.get("R2R_RESUME_DURATION", "12.0"))   # take-up done by ~10 s
+REPS = int(os.environ.get("R2R_RESUME_REPS", "5"))
+T_SET = 50.0
+T_MAX = 1.2 * T_SET   # set point + 20 %
+LIMIT = 20.0          # rolls.*.torque_limit
+TORQUE_RATE = 2000.0  # safety.resume_torque_rate (default)
+FIRST = 5             # commands checked right after the stall
+
+PEAKS = []            # (rep, peak tension after the resume) of the runs of this module
+
+
+def _final_status(bag):
+    return json.loads(read_strings(bag, topics.STATUS)[-1][1])
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _summary():
+    yield
+    if PEAKS:
+        peaks = [p for _r, p in PEAKS]
+        print(f"\ncontroller SIGSTOP {STALL:g} s at t = {STALL_AT:g} s, {len(PEAKS)} runs: peak "
+              f"tension after the resume {min(peaks):.2f}-{max(peaks):.2f} N "
+              f"({', '.join(f'{p:.2f}' for p in peaks)})")
+
+
+@pytest.mark.parametrize("rep", range(REPS))
+def test_controller_sigstop_resume_is_safe(tmp_path, rep):
+    env = node_env()
+    bag = str(tmp_path / "bag")
+    w = Watcher()
+    w.subscribe(topics.MEASUREMENT, latest_only=True)   # (the plant waits for it too)
+    stack = start_stack(env, tmp_path / "logs", param_files=HGDOB, mode="realtime",
+                        overrides={"loop.duration": DURATION}, recorders={"recorder": bag},
+                        extra_subscribers=1)
+    ctrl = stack["controller"]
+    try:
+        def sim_time():
+            last = w.latest(topics.MEASUREMENT)
+            return last.stamp / 1e9 if last else -1.0
+
+        w.wait_for(lambda: sim_time() >= STALL_AT, 120.0, f"sample time {STALL_AT} s")
+        ctrl.signal(signal.SIGSTOP)
+        stopped_at = sim_time()
+        time.sleep(STALL)
+        ctrl.signal(signal.SIGCONT)
+        continued_at = sim_time()
+        codes = stack.wait(["plant", "observer", "controller", "recorder"], 120.0)
+    finally:
+        ctrl.signal(signal.SIGCONT)        # never leave a stopped process behind
+        logs = stack.logs()
+        stack.stop()
+        w.close()
+    assert all(c is not None for c in codes.values()), f"run did not end: {codes}\n{logs}"
+    loss = recorder_loss(stack["recorder"])
+    assert codes["plant"] == 0 and codes["controller"] == 0 and codes["observer"] == 0, logs
+    assert codes["recorder"] == (3 if loss else 0), logs
+    clog = ctrl.log()
+
+    status = _final_status(bag)
+    data = read_bag(bag, [topics.MEASUREMENT, topics.COMMAND, topics.INTERNALS,
+                          topics.DIAGNOSTICS["controller"]])
+    meas, cmd, internals = (data[topics.MEASUREMENT], data[topics.COMMAND],
+                            data[topics.INTERNALS])
+    tm, tc = meas.stamp_ns / 1e9, cmd.stamp_ns / 1e9
+    safe = internals.effort[:, list(internals.names).index("safe_mode")]
+    ti = internals.stamp_ns / 1e9
+    before = (tm > stopped_at - 1.0) & (tm < stopped_at - 0.05)
+    if np.any(safe[ti < stopped_at - 0.05] == 1.0) or np.any(
+            np.abs(meas.effort[before, 2] - T_SET) > 5.0):
+        pytest.skip("the loop was not holding the tension before the stall (safe action "
+                    "latched, or tension off by > 5 N): this machine is too loaded for 1 kHz "
+                    "real time (README, known limits)")
+
+    # the web never breaks
+    assert status["web"] != "broken" and not status["events"], status
+
+    # the controller knew that it was itself stalled, and resumed bumplessly
+    stalls = [float(x) for x in re.findall(r"this node was stalled for ([0-9.e+-]+) s", clog)]
+    assert stalls and max(stalls) >= 0.8 * STALL, clog[-3000:]
+    assert "resuming after" in clog, clog[-3000:]
+    d = data[topics.DIAGNOSTICS["controller"]]
+    diag = dict(zip(d.names, d.effort[-1]))
+    assert diag["stall_events"] >= 1 and diag["resume_events"] >= 1, diag
+
+    # the resume: the first command answering a sample taken after the stall began
+    # (the controller processed nothing of the stall itself: its stamps jump)
+    gaps = np.nonzero((np.diff(tc) > 0.1) & (tc[1:] > stopped_at))[0]
+    assert len(gaps), (stopped_at, continued_at)
+    i0 = gaps[0] + 1
+    t_resume = tc[i0]
+    # first commands: within one rate step of the applied torques, never saturated
+    by_stamp = {s: k for k, s in enumerate(meas.stamp_ns)}
+    first = []
+    for i in range(i0, min(i0 + FIRST, len(tc))):
+        k = by_stamp.get(cmd.stamp_ns[i])
+        if k is not None:
+            first.append((cmd.effort[i, :2], meas.effort[k, :2]))
+    assert first, "no measurement in the bag for the first commands after the resume"
+    c0, applied0 = first[0]
+    assert np.all(np.abs(c0 - applied0) <= TORQUE_RATE * PERIOD + 1e-9), (c0, applied0)
+    assert np.max(np.abs(cmd.effort[i0:i0 + FIRST, :2])) < LIMIT, cmd.effort[i0:i0 + FIRST]
+
+    # after the resume: never above set point + 20 %
+    after = tm >= t_resume
+    peak = float(meas.effort[after, 2].max())
+    complete = "resume complete" in clog
+    PEAKS.append((rep, peak))
+    print(f"run {rep}: stopped at t = {stopped_at:.3f} s, continued at {continued_at:.3f} s "
+          f"(sample time), first command after the stall at t = {t_resume:.3f} s: "
+          f"{c0.round(3).tolist()} N m (applied {applied0.round(3).tolist()}); tension after "
+          f"the resume <= {peak:.2f} N, final {meas.effort[-1, 2]:.2f} N, web "
+          f"{status['web']}, resume {'complete' if complete else 'not complete'}; late "
+          f"commands {100 * status.get('late_fraction', float('nan')):.1f} %"
+          + (f"; NOTE {RECORDER_LOSS}: {loss}" if loss else ""))
+    assert peak <= T_MAX, (peak, t_resume)
