@@ -54,6 +54,7 @@ from std_msgs.msg import String
 from r2r_control import topics
 from r2r_control.core.parameters import ParameterError
 from r2r_control.ros import early_signals as _early_signals
+from r2r_control.ros.recorder_coverage import ranges as index_ranges
 from r2r_control.ros.param_table import report_parameter_error
 
 try:  # rclpy >= 7.1 (Jazzy): C++ events executor, much less Python overhead per callback.
@@ -318,6 +319,11 @@ class HistoryPublisher:
         self._order: collections.deque = collections.deque()
         self._depth = int(depth)
 
+    @property
+    def depth(self) -> int:
+        """Samples kept (``loop.history_depth``)."""
+        return self._depth
+
     def publish(self, raw: bytes) -> None:
         self._publish(raw)
         sec, nsec = _STAMP.unpack_from(raw, 4)
@@ -338,6 +344,7 @@ class HistoryPublisher:
         dropped from the history: older than its ``depth`` samples)."""
         sent, never, evicted = 0, [], []
         oldest = self._order[0] if self._order else None
+        full = len(self._order) >= self._depth
         for first, last in ranges:
             for k in range(int(first), int(last) + 1):
                 stamp = k * period_ns
@@ -345,15 +352,11 @@ class HistoryPublisher:
                 if raw is not None:
                     self._repair_pub.publish(raw)
                     sent += 1
-                    continue
-                lost = (oldest is not None and stamp < oldest
-                        and len(self._order) >= self._depth)
-                out = evicted if lost else never
-                if out and out[-1][1] == k - 1:
-                    out[-1][1] = k
+                elif full and oldest is not None and stamp < oldest:
+                    evicted.append(k)
                 else:
-                    out.append([k, k])
-        return sent, never, evicted
+                    never.append(k)
+        return sent, index_ranges(never), index_ranges(evicted)
 
     def __getattr__(self, name: str):
         return getattr(self.publisher, name)
@@ -406,7 +409,10 @@ class StackNode(Node):
                 return
             ranges = [(int(a), int(b)) for a, b in req["ranges"]]
             period_ns = int(req["period_ns"])
-        except (ValueError, KeyError, TypeError) as exc:
+            if period_ns <= 0 or sum(b - a + 1 for a, b in ranges) > pub.depth:
+                raise ValueError(f"{len(ranges)} range(s) beyond the history of "
+                                 f"{pub.depth} samples, or period {period_ns} ns")
+        except (ValueError, KeyError, TypeError, ArithmeticError) as exc:
             self.get_logger().warn(f"ignored a malformed repair request: {exc}",
                                    throttle_duration_sec=5.0)
             return
@@ -424,15 +430,26 @@ class StackNode(Node):
         try:
             status = json.loads(msg.data)
             self._r2r_recorders[str(status["node"])] = str(status["state"])
-        except (ValueError, KeyError, TypeError):
+        except (ValueError, KeyError, TypeError, AttributeError):
             return
 
-    def _recorder_still_recording(self) -> bool:
-        """A recorder said it is ready and has not yet said its bag is complete, and a
-        recorder is still in the graph."""
+    def live_recorders(self) -> Dict[str, str]:
+        """``{recorder id: state}`` of the recorders still in the graph (a recorder
+        that died or left is forgotten; the id is ``<node name>#<pid>``)."""
         recorders = self.__dict__.get("_r2r_recorders") or {}
-        return (any(state == "ready" for state in recorders.values())
-                and self.count_publishers(topics.RECORDER_STATUS) > 0)
+        if not recorders:
+            return {}
+        names = {("/" + i.node_name if i.node_namespace in ("", "/")
+                  else f"{i.node_namespace}/{i.node_name}")
+                 for i in self.get_publishers_info_by_topic(topics.RECORDER_STATUS)}
+        for rid in [r for r in recorders if r.split("#", 1)[0] not in names]:
+            del recorders[rid]
+        return dict(recorders)
+
+    def _recorder_still_recording(self) -> bool:
+        """A recorder in the graph said it is ready and has not yet said its bag is
+        complete."""
+        return any(state == "ready" for state in self.live_recorders().values())
 
     def on_interrupt(self, signum: int) -> None:
         """SIGINT/SIGTERM (from :func:`run_node`, outside any callback): end in order,
@@ -569,21 +586,6 @@ def _logger_name(node_class) -> str:
     return getattr(node_class, "__name__", "r2r_control")
 
 
-def _shutdown_race(exc: BaseException, node) -> bool:
-    """rclpy 7.1.6's EventsExecutor can raise ``RuntimeError: Unable to convert call
-    argument '0' to Python object`` from ``spin_until_future_complete`` when a SIGINT
-    lands while it hands a callback to Python, a moment before the context reports the
-    shutdown.  It is the signal, not a crash, if the context goes down within 0.5 s."""
-    if not (isinstance(exc, RuntimeError) and "Unable to convert call argument" in str(exc)):
-        return False
-    deadline = time.monotonic() + 0.5
-    while time.monotonic() < deadline:
-        if not node.context.ok():
-            return True
-        time.sleep(0.01)
-    return False
-
-
 def _deliver_signals(node, fut: Future, handled: int) -> int:
     """Hand the signals noted since ``handled`` to the node (between two spin slices,
     so outside any callback): the first one to :meth:`StackNode.on_interrupt`, which
@@ -671,29 +673,18 @@ def run_node(node_class: Callable[..., Node], args: Optional[Sequence[str]] = No
         status = 2 if starting else 1
     except SystemExit as exc:  # e.g. exit_on_bad_parameters inside the constructor
         status = exc.code if isinstance(exc.code, int) else 1
-    except BaseException as exc:
-        if signal.SIGINT in _signals_received and (node is None or not node.context.ok()):
-            # SIGINT during start-up: the context went down under the constructor
-            log.debug(f"stopped by SIGINT ({type(exc).__name__}: {exc})")
-            status = 0
-        elif node is not None and not starting and (
-                not node.context.ok() or _shutdown_race(exc, node)):
-            # SIGINT/SIGTERM shut the context down while a callback was running (e.g.
-            # "publisher's context is invalid" from publish()): a clean stop, not a crash.
-            log.debug(f"ignoring {type(exc).__name__} raised during shutdown: {exc}")
-            status = 0
-        else:
-            (node.get_logger() if node is not None else log).fatal(
-                "unhandled exception:\n" + traceback.format_exc())
-            status = 1
+    except BaseException:  # noqa: BLE001 - any other error of a node is a crash: say so
+        # (signals no longer shut the context down under a callback: no error of a
+        # "clean stop" is left to forgive here)
+        (node.get_logger() if node is not None else log).fatal(
+            "unhandled exception:\n" + traceback.format_exc())
+        status = 1
     finally:
-        # Stopping now: a further SIGINT must not abort the teardown with a
-        # KeyboardInterrupt (the recorder finishes its bag in destroy_node(); a second
-        # SIGINT there left an unreadable bag).  Ctrl-C in a terminal reaches every process
-        # of the launcher's group and the launcher forwards one more SIGINT within
-        # milliseconds.  SIGINT stays ignored until the process exits (run_node is the
-        # body of main()); SIGKILL still ends a teardown that hangs.  signal.signal() runs
-        # the Python handler of a SIGINT that is already pending, hence the retry.
+        # Stopping now: a further SIGINT must not abort the teardown (the recorder
+        # finishes its bag in destroy_node()).  SIGINT stays ignored until the process
+        # exits (run_node is the body of main()); the exit deadline still ends a teardown
+        # that hangs.  signal.signal() runs the Python handler of a SIGINT that is already
+        # pending, hence the retry.
         while True:
             try:
                 signal.signal(signal.SIGINT, signal.SIG_IGN)

@@ -146,17 +146,16 @@ class PlantNode(StackNode):
         """Recorders that said on /r2r/recorder/status that they hear /r2r/measurement,
         or 0 while another recorder in the graph has not said so yet (it would miss
         the first samples)."""
-        states = list(self._r2r_recorders.values())
+        states = list(self.live_recorders().values())
         ready = states.count("ready")
-        done = states.count("complete") + states.count("closed")
-        if ready < self.count_publishers(topics.RECORDER_STATUS) - done:
+        if states.count("starting"):
             return 0
         return ready
 
     def _try_start(self) -> None:
         recorders = self._ready_recorders()
         need = self.params["plant.wait_for_subscribers"] + recorders
-        announced = self.count_publishers(topics.RECORDER_STATUS)
+        announced = "starting" in self.live_recorders().values()
         if (self.params["plant.wait_for_recorder"] or announced) and recorders == 0:
             now = time.monotonic()
             if (now - self._waiting_logged >= 10.0

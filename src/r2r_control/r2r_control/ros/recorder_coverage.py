@@ -61,6 +61,10 @@ class Coverage:
             return None
         return k
 
+    def has(self, k: int) -> bool:
+        """Sample ``k`` is recorded."""
+        return k < len(self._state) and self._state[k] == HAVE
+
     def _grow(self, k: int) -> None:
         if k >= len(self._state):
             self._state.extend(bytes(min(self.capacity, max(2 * len(self._state), k + 1))
@@ -117,10 +121,13 @@ class Coverage:
         return self._state.count(ABSENT, 0, upto) if upto > 0 else 0
 
     def count_missing(self, upto: int) -> int:
-        return count(self.missing(upto))
-
-    def recorded(self) -> int:
-        return int(np.count_nonzero(np.frombuffer(bytes(self._state), np.uint8) == HAVE))
+        """Samples below ``upto`` neither recorded nor known absent (exact, however many)."""
+        upto = min(int(upto), self.capacity)
+        if upto <= 0:
+            return 0
+        have = min(upto, len(self._state))
+        held = self._state.count(HAVE, 0, have) + self._state.count(ABSENT, 0, have)
+        return upto - held
 
 
 def summarize(missing: Sequence[Tuple[str, int]]) -> str:

@@ -48,6 +48,7 @@ import json
 import os
 import struct
 import sys
+import threading
 import time
 from typing import Any, Dict, List, Optional
 
@@ -98,7 +99,8 @@ class RecorderNode(StackNode):
     _REPAIR_EVERY = 1.0   # s of recorder time between two repair passes during the run
     _REPAIR_LAG = 1.0     # s of sample time a gap must lie behind the newest sample
     _QUIET = 0.2          # s without a signal message before the final repair
-    _INTERRUPTED_MAX = 6.0  # s from SIGINT/SIGTERM to the closed bag, at most
+    _INTERRUPTED_MAX = 4.0  # s from SIGINT/SIGTERM to the closed bag, at most (ros2
+                            # launch sends SIGTERM 5 s after SIGINT)
     _REPAIR_CHUNK = 250     # samples per repair request
 
     def __init__(self, node_name: str = "recorder"):
@@ -136,6 +138,11 @@ class RecorderNode(StackNode):
         self._asked_total = 0
         self._last_repair_wall = 0.0
         self._statuses_seen: set = set()
+        self._lock = threading.RLock()
+        self._write_error: Optional[Exception] = None
+        self._progress = False          # a new signal sample since the last watch tick
+        self._repair_idle = 0.0         # s of own running time without progress (repair)
+        self._plant_heard = False       # a measurement or status came from the plant
         self._repair_upto: Dict[str, int] = {}    # topic -> index bound of the next pass
         self._done: Dict[str, Dict[str, Any]] = {}
         self._end_status: Optional[Dict[str, Any]] = None
@@ -215,59 +222,69 @@ class RecorderNode(StackNode):
         off_grid = self._off_grid.get(topic)
 
         def on_message(raw: bytes) -> None:
-            if self.writer is None:
-                return
-            if stamped:
-                if len(raw) < 12:
-                    self.bad_messages += 1      # not even a header: nothing to record
+            # the main executor and the repair channel's thread both come here: one lock
+            # makes "not yet in the bag -> write -> mark" one step, and close() takes it too
+            with self._lock:
+                writer = self.writer
+                if writer is None:
                     return
-                sec, nsec = _STAMP.unpack_from(raw, 4)
-                stamp = sec * 1_000_000_000 + nsec
-                if signal_topic:
-                    k = coverage.index(stamp)
-                    if k is not None:
-                        new = coverage.add(k)
-                    else:
-                        new = stamp not in off_grid
-                        off_grid.add(stamp)
-                    if not new:
-                        self.duplicates += 1     # a re-sent (or repaired twice) sample
+                if is_measurement or is_status:
+                    self._meas_quiet = 0.0      # the plant is there (a re-send counts)
+                    self._plant_heard = True
+                if stamped:
+                    if len(raw) < 12:
+                        self.bad_messages += 1      # not even a header: nothing to record
                         return
+                    sec, nsec = _STAMP.unpack_from(raw, 4)
+                    stamp = sec * 1_000_000_000 + nsec
+                    if signal_topic:
+                        k = coverage.index(stamp)
+                        if (coverage.has(k) if k is not None else stamp in off_grid):
+                            self.duplicates += 1     # a re-sent (or repaired twice) sample
+                            return
+                else:
+                    stamp = self._latest_sample_ns
+                    if is_status and raw in self._statuses_seen:
+                        return      # heard on both channels (see RepairChannel)
+                try:
+                    writer.write_raw(topic, stamp, raw)
+                except (OSError, BagError) as exc:
+                    self._write_error = exc      # handled by the watch (main thread)
+                    return
+                self.counts[topic] += 1
+                if signal_topic:
+                    if k is not None:
+                        coverage.add(k)
+                    else:
+                        off_grid.add(stamp)
+                    self._progress = True
                     if repair:
                         self.repaired += 1
                         self._last_repair_wall = time.monotonic()
                     self._last_signal_wall = time.monotonic()
-                    if is_measurement:
-                        self._meas_quiet = 0.0
                     if stamp > self._latest_sample_ns:
                         self._latest_sample_ns = stamp
-            else:
-                stamp = self._latest_sample_ns
-                if is_status:
-                    if raw in self._statuses_seen:
-                        return      # heard on both channels (see RepairChannel)
+                elif is_status:
                     self._statuses_seen.add(raw)
-            try:
-                self.writer.write_raw(topic, stamp, raw)
-            except (OSError, BagError) as exc:
-                self._fail_write(exc)
-                return
-            self.counts[topic] += 1
-            if is_status:
-                self._on_status(raw)
+                    self._on_status(raw)
 
         return on_message
 
     def _fail_write(self, exc: Exception) -> None:
         """Writing failed (e.g. the disk is full): close what there is, exit 3."""
         self._incomplete_reason = f"writing the bag failed: {exc}"
-        self.close()
-        self.request_shutdown(3, f"bag {self.path} is INCOMPLETE: {self._incomplete_reason}")
+        self._finish(3)
 
     def _on_status(self, raw: bytes) -> None:
         from rclpy.serialization import deserialize_message
-        status = parse_status(deserialize_message(raw, String).data)
-        if status.get("state") in END_STATES and self._end_status is None:
+        try:
+            status = parse_status(deserialize_message(raw, String).data)
+            samples = int(status.get("samples", -1))
+        except (TypeError, ValueError, OverflowError):
+            return                       # not a status of the plant's: nothing to act on
+        if (status.get("state") in END_STATES and self._end_status is None
+                and 0 <= samples <= self.coverage[topics.MEASUREMENT].capacity):
+            status["samples"] = samples
             self._end_status = status
             self._end_wall = time.monotonic()
 
@@ -375,7 +392,13 @@ class RecorderNode(StackNode):
         if self.writer is None:
             self._watch_timer.cancel()
             return
-        self._meas_quiet += dt
+        if self._write_error is not None:
+            self._fail_write(self._write_error)
+            return
+        if self._plant_heard:
+            self._meas_quiet += dt
+        self._repair_idle = 0.0 if self._progress else self._repair_idle + dt
+        self._progress = False
         if (self._interrupted_wall is not None
                 and now - self._interrupted_wall >= self._INTERRUPTED_MAX):
             self._finish(0)         # interrupted: never longer than this in all
@@ -414,6 +437,7 @@ class RecorderNode(StackNode):
 
     def _start_final_repair(self, now: float) -> None:
         self._phase, self._phase_wall = "repairing", now
+        self._repair_idle = 0.0
         missing = self._missing_at_end()
         if missing:
             self.get_logger().info(
@@ -427,8 +451,8 @@ class RecorderNode(StackNode):
         arrived for ``recorder.repair_timeout`` (a dead producer): never while repaired
         samples still come."""
         missing = self._missing_at_end()
-        stalled = now - max(self._phase_wall, self._last_signal_wall, self._last_repair_wall)
-        if missing and stalled < self.params["recorder.repair_timeout"]:
+        # own running time without a new sample: a stall of the recorder does not count
+        if missing and self._repair_idle < self.params["recorder.repair_timeout"]:
             self._repair_gaps(missing, now)
             return
         # a producer that did not answer is dead or stuck: do not wait for it to leave
@@ -487,9 +511,10 @@ class RecorderNode(StackNode):
         """Finish the bag with its completeness mark (idempotent; None if closed)."""
         if self.writer is None:
             return None
-        writer, self.writer = self.writer, None
-        if self._repair is not None:
-            self._repair.close()
+        with self._lock:
+            writer, self.writer = self.writer, None
+        if writer is None:
+            return None
         info = self.completeness()
         try:
             writer.set_custom_data("r2r.complete", "true" if info["complete"] else "false")
@@ -503,6 +528,8 @@ class RecorderNode(StackNode):
             writer.close()
         except (OSError, BagError) as exc:
             self.get_logger().error(f"closing the bag failed: {exc}")
+        if self._repair is not None:
+            self._repair.close()         # after the bag is safe: it may take a second
         self._phase = "closed"
         self._publish_recorder_status("closed")
         summary = ", ".join(f"{t} {n}" for t, n in self.counts.items() if n)

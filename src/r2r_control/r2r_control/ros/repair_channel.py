@@ -75,17 +75,22 @@ class RepairChannel:
         self._thread = threading.Thread(target=self._spin, name="r2r-repair", daemon=True)
         self._thread.start()
 
-    def _ready(self) -> bool:
-        """Every producer the graph shows hears our requests, and we hear every repair
-        publisher the graph shows (at least one of each)."""
-        node = self.node
-        wanted = node.count_subscribers(topics.REPAIR_REQUEST)
-        if wanted == 0 or self._pub.get_subscription_count() < wanted:
+    _MATCH_WAIT = 2.0   # s: after this, requests go out whatever has matched
+
+    def _ready(self, waited: float) -> bool:
+        """Every producer the graph shows hears our requests and we hear every repair
+        publisher it shows -- or ``_MATCH_WAIT`` has passed (a producer that is dead but
+        still in the graph must not hold up the others; the recorder asks again for what
+        does not come)."""
+        if self._pub.get_subscription_count() == 0:
             return False
-        for sub, topic in zip(self._subs, topics.SIGNAL_TOPICS):
-            if sub.get_publisher_count() < node.count_publishers(topics.repair_topic(topic)):
-                return False
-        return True
+        if waited >= self._MATCH_WAIT:
+            return True
+        node = self.node
+        if self._pub.get_subscription_count() < node.count_subscribers(topics.REPAIR_REQUEST):
+            return False
+        return all(sub.get_publisher_count() >= node.count_publishers(topics.repair_topic(t))
+                   for sub, t in zip(self._subs, topics.SIGNAL_TOPICS))
 
     def request(self, topic: str, text: str) -> None:
         """Send a repair request (JSON text) for ``topic`` as soon as the channel is up."""
@@ -93,14 +98,17 @@ class RepairChannel:
             self._queue[topic] = text
 
     def _spin(self) -> None:
-        settled_at: Optional[float] = None
+        started, settled_at = time.monotonic(), None
         while not self._stop.is_set() and self.context.ok():
             try:
                 self._executor.spin_once(timeout_sec=0.05)
-            except Exception:  # noqa: BLE001 - the context went down under us: stop
-                return
+            except Exception as exc:  # noqa: BLE001 - a callback's error must not end
+                if not self.context.ok():  # the repairs; a context gone down ends them
+                    return
+                self.node.get_logger().error(f"repair channel: {type(exc).__name__}: {exc}")
+                continue
             if settled_at is None:
-                if self._ready():
+                if self._ready(time.monotonic() - started):
                     settled_at = time.monotonic()
                 continue
             if time.monotonic() - settled_at < 0.25:   # let every producer match too
