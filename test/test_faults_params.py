@@ -92,6 +92,16 @@ CROSS = [
     ({"observer.hgdob.discretization": "euler", "loop.rate_hz": 400.0},
      ["observer.hgdob.eps_unwinder = 0.001 s: explicit Euler", "unstable unless eps > period/2"]),
     ({"web.entry_tension": 1e5}, ["web.entry_tension = 100000 N must be below E S = 37500 N"]),
+    # discrete-time stability (docs/discrete_stability.md)
+    ({"loop.rate_hz": 100.0},
+     ["loop.rate_hz = 100 Hz is too slow for the tension/unwinder cascade",
+      "controller.k_T2 + controller.k_T1 / controller.boundary_layer.tension = 100 + 5/0.05",
+      "(k_T + k_u) / rate < 1.9", "raise loop.rate_hz above 210.6 Hz"]),
+    ({"controller.type": "pi", "loop.rate_hz": 50.0},
+     ["loop.rate_hz = 50 Hz is too slow for the PI baseline", "controller.pi.kp_tension = 100",
+      "raise loop.rate_hz above 86.4 Hz", "docs/discrete_stability.md"]),
+    ({"observer.type": "fuzzy", "observer.fuzzy.sigma_rewinder": 1e7},
+     ["observer.fuzzy.sigma_rewinder = 1e+07 1/s^2 is too high for loop.rate_hz = 1000 Hz"]),
     ({"setpoint.tension.times": [0.0, 1.0]},
      ["setpoint.tension.times has 2 elements but setpoint.tension.values has 1"]),
     ({"setpoint.line_speed.times": [0.0, 2.0, 1.0], "setpoint.line_speed.values": [1.0, 1.0, 1.0]},
@@ -265,6 +275,9 @@ def test_bad_value_refused_at_run_time(context, node_name, name, value):
 @pytest.mark.parametrize("node_name, name, value, needle", [
     ("observer", "observer.hgdob.eps_tension", 1e-5, "below a tenth of the sample period"),
     ("controller", "setpoint.tension.values", [50.0, 60.0], "has 1 elements but"),
+    ("controller", "controller.k_T2", 2000.0, "raise loop.rate_hz above 1211 Hz"),
+    ("controller", "controller.boundary_layer.unwinder", 1e-3, "100 + 5/0.001 = 5100 1/s"),
+    ("controller", "controller.pi.kp_speed", 1e6, None),    # the SMC runs: not checked
 ])
 def test_inconsistent_value_refused_at_run_time(context, node_name, name, value, needle):
     node = _node(context, node_name, {})
@@ -272,6 +285,9 @@ def test_inconsistent_value_refused_at_run_time(context, node_name, name, value,
         specs = node_table(node_name)
         guard = ParameterGuard(node, specs, None, declare_table(node, specs))
         result = node.set_parameters([Parameter(name, value=value)])[0]
+        if needle is None:
+            assert result.successful and guard.values[name] == value, result.reason
+            return
         assert not result.successful and needle in result.reason, result.reason
         assert guard.values[name] == SPECS[name].default
     finally:

@@ -136,8 +136,10 @@ def test_rate_changes_wall_time_not_content(tmp_path, ros_env):
     # 2 s at 250 Hz: at --rate 4 that is 2000 messages/s, which the listener in this
     # process keeps up with on a slow machine (at 1 kHz, 8000 messages/s, it once could
     # not, and the receive times measured the listener instead of the replay)
+    # sigma 2e4: at 250 Hz the default 5e4 is refused (docs/discrete_stability.md)
+    slow = {f"observer__fuzzy__sigma_{ch}": 2e4 for ch in ("tension", "unwinder", "rewinder")}
     src = write_result_bag(simulate(loop__duration=2.0, loop__rate_hz=250.0,
-                                    observer__type="fuzzy"), str(tmp_path / "fuzzy"))
+                                    observer__type="fuzzy", **slow), str(tmp_path / "fuzzy"))
     wanted = (topics.MEASUREMENT, topics.TRUTH)
     original = _bag_raw(src, wanted)
     assert len(original) == 2 * 501

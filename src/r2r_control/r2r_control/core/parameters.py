@@ -544,11 +544,215 @@ class ParameterError(ValueError):
         super().__init__(f"invalid parameters{where}:\n  " + "\n  ".join(self.errors))
 
 
+# -----------------------------------------------------------------------------------
+# Discrete-time stability of the sampled loop (derivation: docs/discrete_stability.md)
+# -----------------------------------------------------------------------------------
+
+#: Where the stability bounds below are derived and checked against simulate().
+STABILITY_DOC = "docs/discrete_stability.md"
+#: Fraction of the derived limit 2 of h (k_T + k_u) and h k_r that is accepted: the
+#: measured limit is at least 0.962 of the derived one (20 Hz), within 2 % of it from
+#: 50 Hz to 1 kHz.
+CASCADE_MARGIN = 0.95
+#: Fraction of the derived limit k2 of h sigma that is accepted (fuzzy adaptation): the
+#: measured limit is 0.87 k2 (tension channel, no boundary layer) and above.
+FUZZY_MARGIN = 0.85
+_SMC_CHANNELS = (("T", "tension"), ("u", "unwinder"), ("r", "rewinder"))
+_SMC_NAMES = ("controller.switching",) + tuple(
+    f"controller.{k}" for c, name in _SMC_CHANNELS
+    for k in (f"k_{c}1", f"k_{c}2", f"boundary_layer.{name}"))
+_PI_NAMES = tuple(f"controller.pi.{n}" for n in ("kp_tension", "ki_tension", "kp_speed",
+                                                 "ki_speed"))
+
+
+def _up(x: float) -> str:
+    """``x`` rounded up to 4 significant digits (a rate or gain that is safely past it)."""
+    if not (x > 0.0 and math.isfinite(x)):
+        return f"{x:g}"
+    scale = 10.0 ** (math.floor(math.log10(x)) - 3)
+    return f"{math.ceil(x / scale - 1e-3) * scale:.4g}"
+
+
+def _down(x: float) -> str:
+    """``x`` rounded down to 4 significant digits."""
+    if not (x > 0.0 and math.isfinite(x)):
+        return f"{x:g}"
+    scale = 10.0 ** (math.floor(math.log10(x)) - 3)
+    return f"{math.floor(x / scale + 1e-9) * scale:.4g}"
+
+
+def smc_effective_gain(params: Mapping[str, Any], ch: str) -> Tuple[float, str]:
+    """Linear gain (1/s) of the sliding surface of channel ``ch`` (T, u or r) and how it
+    is made up: ``k2`` with ``sign`` switching, ``k2 + k1/phi`` with ``saturation`` (the
+    slope of the reaching law inside the boundary layer), see docs/discrete_stability.md.
+    """
+    name = dict(_SMC_CHANNELS)[ch]
+    k2, k1 = params[f"controller.k_{ch}2"], params[f"controller.k_{ch}1"]
+    phi = params[f"controller.boundary_layer.{name}"]
+    if params["controller.switching"] == "saturation":
+        k = k2 + k1 / phi
+        return k, (f"k_{ch} = controller.k_{ch}2 + controller.k_{ch}1 / "
+                   f"controller.boundary_layer.{name} = {k2:g} + {k1:g}/{phi:g} = {k:g} 1/s")
+    return k2, f"k_{ch} = controller.k_{ch}2 = {k2:g} 1/s (switching 'sign')"
+
+
+def _smc_stability(params: Mapping[str, Any], rate: float) -> List[str]:
+    """Sliding dynamics of the cascaded SMC sampled at ``rate``: h (k_T + k_u) < 2 for the
+    tension/unwinder cascade and h k_r < 2 for the rewinder loop, less CASCADE_MARGIN."""
+    errors: List[str] = []
+    limit = 2.0 * CASCADE_MARGIN
+    pct = f"{100.0 * (1.0 - CASCADE_MARGIN):.0f} %"
+    (k_T, d_T), (k_u, d_u), (k_r, d_r) = (smc_effective_gain(params, c) for c in "Tur")
+    if not (k_T + k_u) / rate < limit:
+        errors.append(
+            f"loop.rate_hz = {rate:g} Hz is too slow for the tension/unwinder cascade with "
+            f"{d_T} and {d_u}: the discretised sliding dynamics need (k_T + k_u) / rate < "
+            f"{limit:g} (stability limit 2 less a {pct} margin; here {(k_T + k_u) / rate:.4g})"
+            f"; raise loop.rate_hz above {_up((k_T + k_u) / limit)} Hz or lower the gains "
+            f"({STABILITY_DOC})")
+    if not k_r / rate < limit:
+        errors.append(
+            f"loop.rate_hz = {rate:g} Hz is too slow for the rewinder speed loop with {d_r}: "
+            f"the discretised sliding dynamics need k_r / rate < {limit:g} (stability limit 2 "
+            f"less a {pct} margin; here {k_r / rate:.4g}); raise loop.rate_hz above "
+            f"{_up(k_r / limit)} Hz or lower the gain ({STABILITY_DOC})")
+    return errors
+
+
+def _fuzzy_stability(params: Mapping[str, Any], rate: float) -> List[str]:
+    """Fuzzy adaptation D' = sigma S Lambda, explicit Euler on the surfaces of the previous
+    sample: h sigma < k2 of its channel (the linear gain: outside the boundary layer the
+    switching term adds no damping), less FUZZY_MARGIN; without the controller's gains (the
+    observer node's own table) the bound every accepted gain allows, h^2 sigma < 1.615."""
+    errors: List[str] = []
+    names = [f"observer.fuzzy.sigma_{name}" for _c, name in _SMC_CHANNELS]
+    if not all(n in params for n in names):
+        return errors
+    with_gains = all(n in params for n in _SMC_NAMES)
+    if with_gains and (params.get("controller.type", "smc") != "smc"
+                       or params.get("controller.use_observer", True) is False):
+        return errors                      # the estimates are not used
+    pct = f"{100.0 * (1.0 - FUZZY_MARGIN):.0f} %"
+    for (ch, _name), name in zip(_SMC_CHANNELS, names):
+        sigma = params[name]
+        if with_gains:
+            k = params[f"controller.k_{ch}2"]
+            desc = f"controller.k_{ch}2 = {k:g} 1/s"
+            bound = FUZZY_MARGIN * k
+            if not sigma / rate < bound:
+                errors.append(
+                    f"{name} = {sigma:g} 1/s^2 is too high for loop.rate_hz = {rate:g} Hz with "
+                    f"{desc}: the discretised adaptation (explicit Euler, surfaces one sample "
+                    f"old) needs sigma / rate < {FUZZY_MARGIN:g} k_{ch}2 = {bound:g} 1/s "
+                    f"(stability limit k_{ch}2 less a {pct} margin; here {sigma / rate:.4g} 1/s)"
+                    f"; lower it below {_down(bound * rate)} 1/s^2 or raise loop.rate_hz above "
+                    f"{_up(sigma / bound)} Hz ({STABILITY_DOC})")
+        else:
+            bound = FUZZY_MARGIN * 2.0 * CASCADE_MARGIN
+            if not sigma / (rate * rate) < bound:
+                errors.append(
+                    f"{name} = {sigma:g} 1/s^2 is too high for loop.rate_hz = {rate:g} Hz: "
+                    f"with any controller gain the controller accepts (k / rate < "
+                    f"{2.0 * CASCADE_MARGIN:g}), the discretised adaptation needs sigma / "
+                    f"rate^2 < {bound:.4g} (here {sigma / (rate * rate):.4g}); lower it below "
+                    f"{_down(bound * rate * rate)} 1/s^2 or raise loop.rate_hz above "
+                    f"{_up(math.sqrt(sigma / bound))} Hz ({STABILITY_DOC})")
+    return errors
+
+
+def pi_loop_matrices(h: float, kp_T: float, ki_T: float, kp_s: float, ki_s: float):
+    """One-sample maps of the PI baseline's error dynamics (docs/discrete_stability.md):
+    the tension/unwinder cascade on (S_T, integral of S_T, G omega_u, G integral of e_u),
+    G the tension gain E S r_u / L, and the rewinder loop on (e_r, integral of e_r)."""
+    cascade = []
+    for j in range(4):
+        S, I, w, J = (1.0 if i == j else 0.0 for i in range(4))
+        e = kp_T * S + ki_T * I - w        # G e_u: the speed reference carries the trim
+        c = kp_s * e + ki_s * J            # G d(omega_u)/dt over the sample (torque held)
+        cascade.append((S - h * w - 0.5 * h * h * c, I + h * S, w + h * c, J + h * e))
+    cascade = [list(row) for row in zip(*cascade)]     # columns -> rows
+    rewinder = [[1.0 - h * kp_s, -h * ki_s], [h, 1.0]]
+    return cascade, rewinder
+
+
+def _spectral_radius(matrix) -> float:
+    import numpy as np     # local: the rest of the table needs no numpy
+    return float(max(abs(np.linalg.eigvals(np.array(matrix, dtype=float)))))
+
+
+def _pi_stability(params: Mapping[str, Any], rate: float) -> List[str]:
+    """PI baseline sampled at ``rate``: both loop maps must have spectral radius < 1."""
+    errors: List[str] = []
+    g = [params[n] for n in _PI_NAMES]
+    gains = (f"controller.pi.kp_tension = {g[0]:g} 1/s, controller.pi.ki_tension = {g[1]:g} "
+             f"1/s^2, controller.pi.kp_speed = {g[2]:g} 1/s, controller.pi.ki_speed = "
+             f"{g[3]:g} 1/s^2")
+    tol = 1e-9   # an integral gain of 0 leaves an eigenvalue exactly 1 (harmless)
+    for part, label in ((0, "tension/unwinder cascade"), (1, "rewinder speed loop")):
+        def radius(r: float) -> float:
+            return _spectral_radius(pi_loop_matrices(1.0 / r, *g)[part])
+        rho = radius(rate)
+        if rho <= 1.0 + tol:
+            continue
+        top = 1e6
+        if radius(top) > 1.0 + tol:
+            errors.append(
+                f"controller.type = 'pi' with {gains}: its {label} is unstable at any "
+                f"loop.rate_hz (spectral radius {rho:.4g} at {rate:g} Hz, still above 1 as "
+                "the period tends to 0): the speed loops are too slow for the tension loop "
+                "(kp_speed below about 0.33 kp_tension with ki = kp^2/4) or the integral gains "
+                f"too high; raise controller.pi.kp_speed or lower the other gains "
+                f"({STABILITY_DOC})")
+            continue
+        lo, hi = rate, top                  # lo unstable, hi stable
+        for _ in range(60):
+            mid = math.sqrt(lo * hi)
+            if radius(mid) > 1.0 + tol:
+                lo = mid
+            else:
+                hi = mid
+        errors.append(
+            f"loop.rate_hz = {rate:g} Hz is too slow for the PI baseline with {gains}: its "
+            f"discretised {label} has spectral radius {rho:.4g} (stable needs < 1); raise "
+            f"loop.rate_hz above {_up(hi)} Hz or lower the gains ({STABILITY_DOC})")
+    return errors
+
+
+def discrete_stability(params: Mapping[str, Any]) -> List[str]:
+    """Refusals of rates and gains for which the sampled loop is unstable.
+
+    Each bound is derived in docs/discrete_stability.md and checked there against
+    :func:`~r2r_control.core.simulation.simulate` at rates from 1 Hz to 2 kHz:
+
+    * cascaded SMC: ``(k_T + k_u) / rate < 2`` and ``k_r / rate < 2``, k = k2 with
+      ``sign`` and k2 + k1/phi with ``saturation``, less a 5 % margin (CASCADE_MARGIN);
+    * fuzzy observer: ``sigma / rate < k2`` of its channel, less 15 % (FUZZY_MARGIN);
+      with no controller gains in the table ``sigma / rate^2 < 1.615``;
+    * PI baseline: spectral radius < 1 of its two loop maps (:func:`pi_loop_matrices`).
+
+    The HGDOB's own bound (explicit Euler needs eps > h/2) is in :func:`cross_check`.
+    Only checks whose parameters are all present are made.
+    """
+    if "loop.rate_hz" not in params:
+        return []
+    rate = params["loop.rate_hz"]
+    errors: List[str] = []
+    kind = params.get("controller.type", "smc")
+    if kind == "smc" and all(n in params for n in _SMC_NAMES):
+        errors += _smc_stability(params, rate)
+    if kind == "pi" and all(n in params for n in _PI_NAMES):
+        errors += _pi_stability(params, rate)
+    if params.get("observer.type") == "fuzzy":
+        errors += _fuzzy_stability(params, rate)
+    return errors
+
+
 def cross_check(params: Mapping[str, Any]) -> List[str]:
     """Constraints that involve several parameters; returns the reasons for refusal.
 
     Only constraints whose parameters are all present are checked, so a node can check
-    its own subset.
+    its own subset.  Rates and gains for which the sampled loop is unstable are refused by
+    :func:`discrete_stability` (bounds derived in docs/discrete_stability.md).
     """
     errors: List[str] = []
 
@@ -588,6 +792,7 @@ def cross_check(params: Mapping[str, Any]) -> List[str]:
         if params["web.entry_tension"] >= es:
             errors.append(f"web.entry_tension = {params['web.entry_tension']:g} N must be below "
                           f"E S = {es:g} N")
+    errors += discrete_stability(params)
     return errors
 
 
