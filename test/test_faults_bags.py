@@ -104,12 +104,11 @@ def test_signal_closes_the_bag(run, name):
     assert meta == counted_messages(bag), (meta, counted_messages(bag))
     data = read_bag(bag, SIGNAL_TOPICS)
     m = data[topics.MEASUREMENT].stamp_ns
-    # the run up to about the signal: a gap-free prefix (unless the recorder lost samples
-    # while starved of CPU, a known bug tested below)
+    # the run up to about the signal: a gap-free prefix (what DDS did not deliver, the
+    # recorder fetched from the producers before it closed)
     assert m[0] == 0 and np.all(np.diff(m) > 0) and m[-1] % PERIOD_NS == 0
     gaps = int(m[-1] // PERIOD_NS + 1 - len(m))
-    if gaps:
-        print(f"NOTE: {name}: {gaps} samples missing inside the bag ({RECORDER_LOSS})")
+    assert gaps == 0, f"{name}: {gaps} samples missing inside the bag ({RECORDER_LOSS})"
     assert 0.5 * run[f"{name}_at"] < len(m) <= N
     assert len(load_run(bag).t) == len(m)
     print(f"{name} at sample ~{run[f'{name}_at']}: bag closed with {len(m)} measurements, "

@@ -165,27 +165,40 @@ def test_observer_killed_fallback_and_bounded(observer_killed):
     gap = np.diff(est)
     i = int(np.argmax(gap))
     gap_from, gap_to = est[i], est[i + 1]
-    assert observer_killed["killed_at"] - 0.05 <= gap_from <= observer_killed["killed_at"] + 0.1
+    # killed_at is the test's own view of the plant at the kill, which lags the plant on a
+    # loaded machine (seen: 0.41 s of sim time, i.e. 410 samples at ~1000/s): a lower
+    # bound of where the estimates stop, and a loose upper one
+    assert observer_killed["killed_at"] - 0.05 <= gap_from <= observer_killed["killed_at"] + 1.0
     assert gap_to >= observer_killed["restarted_at"]
     missing = int(round((gap_to - gap_from) / PERIOD)) - 1
     print(f"observer SIGKILLed at sim t = {observer_killed['killed_at']:.3f} s, restarted at "
           f"{observer_killed['restarted_at']:.3f} s: no estimates for t in ({gap_from:.3f}, "
           f"{gap_to:.3f}) s ({missing} samples), fallback_steps = {fallback}; tension after "
           f"the kill in [{T[after].min():.3f}, {T[after].max():.3f}] N")
-    # every sample without an estimate was computed by plain SMC; a few more while the
-    # restarted observer catches up (its first estimates arrive after the controller, which
-    # no longer waits, has answered their samples; it waits again once one is on time)
-    late = fallback - missing
-    print(f"fallback on {late} samples whose estimate came late after the restart")
     # Every sample from the kill to the restart had no estimate anywhere, so the controller
-    # computed it with plain SMC.  After the restart, DDS discovery of the new observer can
-    # reach the controller before the recorder (the recorder then misses the observer's
-    # first estimates, which the controller did use), so the recorder's gap is only an
-    # upper bound (measured: up to ~500 samples of difference under load).
+    # computed it with plain SMC; so did it a little longer, until DDS discovery of the new
+    # observer reached the controller.  The bag holds the new observer's estimates from
+    # its first one on (the recorder fetches what it missed from the observer's history),
+    # so the bag's gap is a lower bound of the fallback, and the controller's diagnostics
+    # say when it stopped falling back.
     dead = int(round((observer_killed["restarted_at"] - gap_from) / PERIOD))
-    assert 0.9 * dead <= fallback <= missing + 100, (dead, missing, fallback)
+    resumed = _fallback_over_at(data)
+    since_kill = int(round((resumed - gap_from) / PERIOD))
+    print(f"fallback on {fallback - missing} samples after the new observer's first estimate; "
+          f"compensation back at t = {resumed:.3f} s")
+    assert 0.9 * dead <= missing <= fallback <= since_kill + 150, \
+        (dead, missing, fallback, since_kill)
+    assert resumed - observer_killed["restarted_at"] < 10.0     # "a few seconds" of discovery
     rms_fallback = np.sqrt(np.mean((T - 50.0)[(t > gap_from + 0.5) & (t < gap_to)] ** 2))
     print(f"tension rms error with plain SMC {rms_fallback:.4f} N")
+
+
+def _fallback_over_at(data) -> float:
+    """Sample time (s) of the controller's diagnostics message that first shows the final
+    ``fallback_steps``: compensation was back from about then on."""
+    d = data[topics.DIAGNOSTICS["controller"]]
+    fb = d.effort[:, list(d.names).index("fallback_steps")]
+    return float(d.stamp_ns[int(np.argmax(fb == fb[-1]))]) / 1e9
 
 
 def test_observer_restart_compensation_resumes(observer_killed):
@@ -208,11 +221,12 @@ def test_observer_restart_compensation_resumes(observer_killed):
     err = np.abs(run.estimate["d_u"][settled] - run.truth["d_u"][settled])
     err = err[np.isfinite(err)]         # (NaN where the recorder lost a message)
     assert len(err) > 200 and np.all(err < 0.5), (len(err), err.max())
-    # ... and the controller stopped falling back
+    # ... and the controller stopped falling back, for good, a few seconds at most after
     d = data[topics.DIAGNOSTICS["controller"]]
     fb = d.effort[:, list(d.names).index("fallback_steps")]
-    late = d.stamp_ns > back_ns + 200 * PERIOD_NS
-    assert late.any() and np.all(fb[late] == fb[-1])
+    resumed_ns = int(round(_fallback_over_at(data) * 1e9))
+    assert resumed_ns < (N_OBS - 1) * PERIOD_NS and np.all(fb[d.stamp_ns >= resumed_ns] == fb[-1])
+    assert resumed_ns - back_ns < 10 * 1_000_000_000
     st = observer_killed["stack"]
 
     def log_time(proc, text):
@@ -250,9 +264,9 @@ def test_message_loss_realtime(tmp_path):
         codes = _wait_done(stack, ["plant", "observer", "controller", "recorder"], 120.0)
     finally:
         stack.stop()
+    # the recorder fetches what DDS did not deliver: a loss is a failure, not bad luck
     loss = recorder_loss(stack["recorder"])
-    if loss:    # the bag cannot show which samples the plant dropped
-        pytest.xfail(f"{RECORDER_LOSS}: {loss}")
+    assert not loss, f"{RECORDER_LOSS}: {loss}"
     assert codes == {"plant": 0, "observer": 0, "controller": 0, "recorder": 0}, stack.logs()
     status = _final_status(bag)
     data = read_bag(bag, [topics.MEASUREMENT, topics.TRUTH, topics.DIAGNOSTICS["plant"]])
@@ -295,9 +309,9 @@ def test_web_break_safe_action(tmp_path, scenario, overrides, why):
         codes = _wait_done(stack, ["plant", "observer", "controller", "recorder"], 120.0)
     finally:
         stack.stop()
+    # the recorder fetches what DDS did not deliver: a loss is a failure, not bad luck
     loss = recorder_loss(stack["recorder"])
-    if loss:    # the sample-by-sample checks below need every sample in the bag
-        pytest.xfail(f"{RECORDER_LOSS}: {loss}")
+    assert not loss, f"{RECORDER_LOSS}: {loss}"
     assert codes == {"plant": 0, "observer": 0, "controller": 0, "recorder": 0}, stack.logs()
     n = int(round(overrides["loop.duration"] / PERIOD)) + 1
     status = _final_status(bag)

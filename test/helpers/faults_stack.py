@@ -443,18 +443,17 @@ def measurement(stamp_ns: int, tension: float = 50.0, omega_u: float = 10.0,
     return msg
 
 
-RECORDER_LOSS = ("the recorder lost messages (a CPU-starved recorder; tested strictly by "
-                 "test_faults_bags.py::test_stalled_recorder_loses_no_message and "
-                 "test_long_run_loses_no_message)")
+RECORDER_LOSS = ("the recorder closed an incomplete bag (it repairs what DDS does not "
+                 "deliver, so this is a bug; see test_stack_lockstep.py::"
+                 "test_recorder_stall_loses_no_sample)")
 
 
 def recorder_loss(proc: "NodeProcess") -> Optional[str]:
     """The recorder's own report that it closed its bag incomplete, or None.
 
-    The recorder expects ``samples - dropped_samples`` measurements (the plant's final
-    status); when fewer came within ``recorder.finish_timeout`` it says so ("bag ... is
-    INCOMPLETE: X of Y measurements ...") and exits 3 (older versions: "closing the bag
-    with X of Y measurements", exit 0)."""
+    The recorder knows by stamp which samples of the run it holds and fetches the
+    missing ones from their producers; what it still lacks it names ("bag ... is
+    INCOMPLETE: samples missing: ...") and exits 3."""
     for line in proc.log().splitlines():
         if "is INCOMPLETE" in line or "closing the bag with" in line:
             return line.split("]: ", 1)[-1].strip()

@@ -417,9 +417,11 @@ class RecorderNode(StackNode):
             return
         if self._interrupted_wall is not None:
             if now - self._interrupted_wall >= self.params["recorder.interrupt_grace"]:
+                # no end of the run is coming: fetch what is missing up to the newest
+                # sample, within the interrupt's bound (_INTERRUPTED_MAX), then close
                 self._incomplete_reason = ("the recorder was interrupted before the plant "
                                            "reported the end of the run")
-                self._finish(0)
+                self._start_final_repair(now)
             return
         self._since_repair += dt
         if self._since_repair >= self._REPAIR_EVERY or any(self._asked.values()):
@@ -440,8 +442,9 @@ class RecorderNode(StackNode):
         self._repair_idle = 0.0
         missing = self._missing_at_end()
         if missing:
+            end = self._end_status.get("state") if self._end_status else "interrupted"
             self.get_logger().info(
-                f"end of the run ({self._end_status.get('state')}): fetching "
+                f"end of the run ({end}): fetching "
                 + summarize([(t, count(r)) for t, r in missing.items()])
                 + " missing sample(s) from their producers")
         self._repair_gaps(missing, now)
