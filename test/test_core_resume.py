@@ -286,6 +286,25 @@ def test_web_broken_during_the_gap_is_found_by_the_takeup_time():
     assert np.max(np.abs(np.diff(cmds, axis=0))) <= step + 1e-9    # never a step
 
 
+def test_takeup_clock_counts_only_the_time_the_controller_ran():
+    """Rule 4: a second gap during the take-up (another stall) does not eat the budget."""
+    p = _params("smc_sat", **{"safety.resume_takeup_time": 2.0})
+    ctl = make_controller(p)
+    for k in range(100):
+        ctl.compute(_meas(k * PERIOD))
+
+    def slack_run(t0, n):
+        return [ctl.compute(_meas(t0 + i * PERIOD, tension=0.0, torque_u=0.0, torque_r=0.0))
+                for i in range(n)]
+
+    first = slack_run(1.0, 1000)           # 1 s of take-up after a 0.9 s gap
+    second = slack_run(5.0, 900)           # a 3 s gap, then 0.9 s more: 1.9 s in all
+    assert not any(o.safe_mode for o in first + second)
+    third = slack_run(5.9, 200)            # past 2 s of the controller's own time
+    assert any(o.safe_mode for o in third)
+    assert "resume_takeup_time" in ctl.safety.reason
+
+
 def test_guard_unit_rate_limit_and_phases():
     lim = SafetyLimits(resume_torque_rate=1000.0)
     sup = SafetySupervisor(lim, PERIOD)

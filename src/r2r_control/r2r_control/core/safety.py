@@ -209,11 +209,13 @@ class ResumeGuard:
 
     After the take-up the estimates are faded in (rule 3); the resume ends at the first
     sample after the fade where T_c equals T_d(t); from then on the control law runs
-    unchanged.  A new gap during a resume restarts rules 1-3 from the new measurement,
-    but not the take-up clock of rule 4.  The PI
-    baseline also restarts its integrators from zero at the start, freezes them while a
-    torque is rate-limited (anti-windup) and does not integrate the tension error while
-    the web is slack.  Derivation: ``docs/resume_after_gap.md``.
+    unchanged.  A new gap during the take-up restarts rules 2-3 from the new measurement,
+    but not the set point (it is only held within the band) nor the take-up clock of
+    rule 4 (which does not count the gap itself); a gap after the take-up starts a new
+    resume.  The PI baseline also restarts
+    its integrators from zero at the start, freezes them while a torque is rate-limited
+    (anti-windup) and does not integrate the tension error while the web is slack.
+    Derivation: ``docs/resume_after_gap.md``.
     """
 
     IDLE, REINIT, FADE = 0, 1, 2
@@ -273,13 +275,17 @@ class ResumeGuard:
             return True
         self.requested = None
         if self.phase != self.REINIT:
-            self._t_budget = t          # rule 4's clock: from the first gap
+            self._t_budget = t          # rule 4's clock: from the first gap ...
+            self._T_c = max(m.tension, 0.0)
+        elif gap > 0.0:
+            self._t_budget += gap       # ... counting only the time this controller ran
+        # (a new gap during the take-up keeps the set point where it was, within the
+        # band of rule 1: restarting it from a slack web's 0 N would make S_T jump)
         self.phase = self.REINIT
         self.started = True
         self.weight = 0.0
         self._limited = False
         self._t0 = self._t_c = t
-        self._T_c = max(m.tension, 0.0)
         self._applied = self._prev = (m.torque_u, m.torque_r)
         self._taut = False
         if safety is not None:
@@ -298,7 +304,7 @@ class ResumeGuard:
         lim = self.limits
         R = lim.resume_tension_rate
         if t == self._t0:
-            T_c = self._T_c
+            T_c = self._T_c             # the start (or restart) of the resume
         else:
             step = R * max(0.0, t - self._t_c)
             d = T_sched - self._T_c

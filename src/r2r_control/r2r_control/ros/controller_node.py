@@ -39,6 +39,7 @@ import time
 from typing import Any, Dict, Optional
 
 from rclpy.clock import Clock, ClockType
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from r2r_control import topics
@@ -56,6 +57,20 @@ from r2r_control.ros.param_table import ParameterGuard, declare_table
 from r2r_control.ros.status import StatusFollower
 
 
+#: Real time: the controller's inputs (measurements, estimates) are best effort.  A
+#: controller acts on the newest sample only; a reliable reader that stood still (SIGSTOP,
+#: a long GC pause) is repaired from the writers' deep histories, and would answer seconds
+#: of old samples, whose commands the plant applies now (seen after a 3 s SIGSTOP: 1.3 s of
+#: samples).  Best effort and reliable writers match; lockstep keeps QOS_CONTROL (every
+#: sample must be answered there).
+QOS_REALTIME_INPUT = QoSProfile(
+    reliability=ReliabilityPolicy.BEST_EFFORT,
+    durability=DurabilityPolicy.VOLATILE,
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+)
+
+
 class ControllerNode(StackNode):
     """ROS 2 wrapper of :class:`r2r_control.core.controller.CascadedSMC`."""
 
@@ -71,15 +86,16 @@ class ControllerNode(StackNode):
 
         self.pub_cmd = self.create_publisher(JointState, topics.COMMAND, QOS_PUBLISH)
         self.pub_int = self.create_publisher(JointState, topics.INTERNALS, QOS_PUBLISH)
+        qos_in = QOS_CONTROL if self.lockstep else QOS_REALTIME_INPUT
         sub_est = self.create_subscription(JointState, topics.ESTIMATE, self._on_estimate,
-                                           QOS_CONTROL, raw=True)
+                                           qos_in, raw=True)
         self.status = StatusFollower(
             self, before_end=lambda: self.diag.publish_if_changed(force=True),
             linger=self.params["loop.linger_timeout"])
         # lockstep with an observer: hear the observer before the plant can start
         needed = [sub_est] if (self.lockstep and self.params["controller.use_observer"]) else []
         self.when_matched(needed, lambda: self.create_subscription(
-            JointState, topics.MEASUREMENT, self._on_measurement, QOS_CONTROL, raw=True))
+            JointState, topics.MEASUREMENT, self._on_measurement, qos_in, raw=True))
 
         self.limits = SafetyLimits.from_flat(self.params)
         self.diag = Diagnostics(self, "controller")
@@ -192,7 +208,8 @@ class ControllerNode(StackNode):
             self._refuse("bad_estimates", "disturbance estimate", exc)
             return
         self._estimates[stamp] = est
-        self._latest_estimate = (stamp, est)
+        if self._latest_estimate is None or stamp >= self._latest_estimate[0]:
+            self._latest_estimate = (stamp, est)
         if not self._compensating and (self._last_stamp is None or stamp >= self._last_stamp):
             self._compensating = True   # the observer is back: wait for it again
             self.get_logger().info("disturbance estimates are back: compensation resumed")
