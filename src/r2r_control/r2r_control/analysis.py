@@ -8,6 +8,8 @@
 * :func:`bag_completeness` says whether a bag holds the whole run (every sample of
   every signal topic and the plant's end-of-run status); :func:`load_run` warns about
   an incomplete bag and attaches the answer to the run (``run.completeness``).
+* :func:`check_signal_topic` refuses (``BagError``) what cannot be analysed: another
+  robot's names on a stack topic, NaN/inf values, stamps that do not increase.
 """
 
 from __future__ import annotations
@@ -134,7 +136,7 @@ def _parse_status(text: str) -> Dict[str, Any]:
 def _read_statuses(path: Any, summary: Mapping[str, Any]) -> Tuple[List[Dict[str, Any]],
                                                                   Optional[str]]:
     """Every ``/r2r/status`` of the bag, parsed, and the problem reading them (or None)."""
-    if not summary["topics"].get(topics.STATUS, {}).get("count"):
+    if topics.STATUS not in summary["topics"]:    # its count in metadata.yaml may lie
         return [], None
     try:
         return [_parse_status(text) for _log, text in bagio.read_strings(path, topics.STATUS)], None
@@ -360,7 +362,8 @@ def bag_completeness(path: Any) -> Completeness:
     True and its ``end_reason``.  ``finished`` is the normal end.
     """
     summary = bagio.bag_summary(path)
-    present = [t for t in topics.SIGNAL_TOPICS if summary["topics"].get(t, {}).get("count")]
+    # every signal topic the bag has, whatever count its metadata.yaml gives
+    present = [t for t in topics.SIGNAL_TOPICS if t in summary["topics"]]
     data = bagio.read_bag(path, present) if present else {}
     statuses, problem = _read_statuses(path, summary)
     return _completeness(path, summary, {t: d.stamp_ns for t, d in data.items()}, statuses,
@@ -446,6 +449,95 @@ def _align(data: bagio.TopicData, stamps: np.ndarray, field: str) -> np.ndarray:
     return out
 
 
+#: topic -> the fields the analysis reads and the width each must have.
+_FIELDS = {
+    topics.MEASUREMENT: ("position", "velocity", "effort"),
+    topics.COMMAND: ("effort",),
+}
+
+
+def _bad_message(path: Any, topic: str, k: int, stamp_ns: int, problem: str) -> bagio.BagError:
+    return bagio.BagError(path, f"{topic}: message {k} (stamp {stamp_ns} ns) {problem}; "
+                                "the analysis refuses it")
+
+
+def check_signal_topic(path: Any, data: bagio.TopicData) -> bagio.TopicData:
+    """Check that one signal topic holds data of the stack's layout and can be analysed.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The bag (named in the error).
+    data : bagio.TopicData
+        A topic of ``topics.SIGNAL_TOPICS`` as :func:`bagio.read_bag` returns it.
+
+    Returns
+    -------
+    bagio.TopicData
+        ``data``, without the exact repeats of a message (same stamp, same values right
+        after it: a sample the plant re-sent, as ``ros2 bag record`` keeps them).
+
+    Raises
+    ------
+    bagio.BagError
+        Naming the topic and the first offending message: names (joint names or labels)
+        other than the stack's (``topics.SIGNAL_TOPICS``, e.g. another robot's joints),
+        a field the analysis reads that is empty, a stamp not after the one before (a
+        backward stamp, or a repeated stamp with other values), or a non-finite value
+        (NaN, inf) in a field the analysis reads.
+    """
+    topic = data.topic
+    expected = tuple(topics.SIGNAL_TOPICS[topic][1])
+    n = len(data)
+    if n == 0:
+        return data
+    labelled = topic not in (topics.MEASUREMENT, topics.COMMAND)
+    if tuple(data.names) != expected:
+        what = "labels" if labelled else "joint names"
+        raise bagio.BagError(path, f"{topic} has {what} {list(data.names)}, expected "
+                                   f"{list(expected)} (the layout of the R2R stack; a bag of "
+                                   "another robot or application?)")
+    fields = _FIELDS.get(topic, ("effort",))
+    for name in fields:
+        if getattr(data, name).shape[1] != len(expected):
+            raise bagio.BagError(path, f"{topic} carries no {name} values (expected "
+                                       f"{len(expected)} per message: {list(expected)})")
+    stamps = data.stamp_ns
+    values = np.concatenate([getattr(data, name) for name in fields], axis=1)
+    finite = np.isfinite(values)
+    if not bool(finite.all()):
+        rows = np.flatnonzero(~finite.all(axis=1))
+        k = int(rows[0])
+        col = int(np.flatnonzero(~finite[k])[0])
+        raise _bad_message(path, topic, k, int(stamps[k]),
+                           f"has {fields[col // len(expected)]} {expected[col % len(expected)]}"
+                           f" = {float(values[k, col])!r} ({rows.size} of {n} messages hold "
+                           "NaN or inf)")
+    step = np.diff(stamps)
+    if step.size and bool(np.any(step <= 0)):
+        resent = (step == 0) & np.all(values[1:] == values[:-1], axis=1)
+        bad = np.flatnonzero((step < 0) | ((step == 0) & ~resent))
+        if bad.size:
+            k = int(bad[0]) + 1
+            if stamps[k] < stamps[k - 1]:
+                problem = (f"goes back in time: message {k - 1} was stamped "
+                           f"{int(stamps[k - 1])} ns ({int(np.count_nonzero(step < 0))} "
+                           "backward step(s) in all; the stamps of a signal topic must "
+                           "increase)")
+            else:
+                problem = (f"repeats the stamp of message {k - 1} with other values (two "
+                           "different samples at one time)")
+            raise _bad_message(path, topic, k, int(stamps[k]), problem)
+        keep = np.ones(n, bool)
+        keep[1:] = ~resent
+        data = bagio.TopicData(
+            topic=data.topic, msgtype=data.msgtype, names=data.names,
+            stamp=data.stamp[keep], stamp_ns=data.stamp_ns[keep],
+            log_time_ns=data.log_time_ns[keep], position=data.position[keep],
+            velocity=data.velocity[keep], effort=data.effort[keep])
+    return data
+
+
 def load_run(path: str, *, require_truth: bool = True, allow_incomplete: bool = True,
              warn: Optional[Callable[[str], None]] = _stderr) -> SimulationResult:
     """Read a run's bag (node stack or in-process) into a :class:`SimulationResult`.
@@ -476,23 +568,33 @@ def load_run(path: str, *, require_truth: bool = True, allow_incomplete: bool = 
     Raises
     ------
     bagio.BagError
-        If the bag cannot be read; :class:`MissingTopic` (a BagError) naming the topic if
-        one that the analysis needs is absent; :class:`IncompleteBag` (a BagError) for an
-        incomplete bag when ``allow_incomplete`` is False.
+        If the bag cannot be read (a damaged metadata.yaml included: a message count
+        that is not a non-negative integer names the file and the key);
+        :class:`MissingTopic` (a BagError) naming the topic if one that the analysis
+        needs has no message (counted as read: the counts of metadata.yaml are not
+        trusted); a BagError from :func:`check_signal_topic` for data that are not the
+        stack's or cannot be analysed (other names, NaN/inf, stamps that do not
+        increase); :class:`IncompleteBag` (a BagError) for an incomplete bag when
+        ``allow_incomplete`` is False.
     """
     needed = [topics.MEASUREMENT, topics.COMMAND, topics.INTERNALS, topics.ESTIMATE]
     if require_truth:
         needed.append(topics.TRUTH)
     summary = bagio.bag_summary(path)
-    missing = [t for t in needed if summary["topics"].get(t, {}).get("count", 0) == 0]
+    # Every signal topic the bag has is read once, for the run and for the completeness.
+    # Whether a topic has messages is decided by what is read, not by the counts of
+    # metadata.yaml (a hand-edited or damaged file may say 0).
+    present = [t for t in topics.SIGNAL_TOPICS if t in summary["topics"]]
+    data = bagio.read_bag(path, present) if present else {}
+    missing = [t for t in needed if len(data.get(t, ())) == 0]
     if missing:
-        have = ", ".join(t for t, v in summary["topics"].items() if v.get("count")) or "none"
+        counts = {t: int(v.get("count") or 0) for t, v in summary["topics"].items()}
+        counts.update({t: len(d) for t, d in data.items()})
+        have = ", ".join(f"{t} ({n})" for t, n in counts.items() if n) or "none"
         raise MissingTopic(path, f"no messages on {', '.join(missing)} (the analysis needs "
                                  f"them); the bag has: {have}")
-    # every signal topic present is read once, for the run and for the completeness
-    present = [t for t in topics.SIGNAL_TOPICS
-               if t in needed or summary["topics"].get(t, {}).get("count", 0)]
-    data = bagio.read_bag(path, present)
+    # the stack's layout, finite values, increasing stamps (BagError naming the topic)
+    data = {t: check_signal_topic(path, d) for t, d in data.items()}
     statuses, status_problem = _read_statuses(path, summary)
     completeness = _completeness(path, summary, {t: d.stamp_ns for t, d in data.items()},
                                  statuses, status_problem)
@@ -512,10 +614,7 @@ def load_run(path: str, *, require_truth: bool = True, allow_incomplete: bool = 
     assert tuple(meas) == MEASUREMENT_LABELS
 
     def labeled(topic: str, labels) -> Dict[str, np.ndarray]:
-        d = data[topic]
-        if tuple(d.names) != tuple(labels):
-            raise bagio.BagError(path, f"{topic} has labels {list(d.names)}, expected "
-                                       f"{list(labels)}")
+        d = data[topic]         # names checked by check_signal_topic
         values = _align(d, stamps, "effort")
         return {name: values[:, i] for i, name in enumerate(labels)}
 

@@ -1060,6 +1060,68 @@ def _diagnose_no_metadata(path: Path) -> str:
     )
 
 
+def _not_a_count(value: Any) -> bool:
+    return isinstance(value, bool) or not isinstance(value, int) or value < 0
+
+
+#: Integer entries of a rosbag2 metadata.yaml (``rosbag2_bagfile_information`` and each
+#: of its ``files``): key path -> what it is.
+_METADATA_INTEGERS = (("message_count",), ("duration", "nanoseconds"),
+                      ("starting_time", "nanoseconds_since_epoch"))
+
+
+def _check_metadata_counts(meta: Path) -> None:
+    """Refuse message counts, durations and start times in metadata.yaml that are not
+    non-negative integers, naming the file and the key.
+
+    rosbags takes them as they are (a count of ``abc`` became a TypeError deep in its
+    reader).  The counts are not trusted beyond that: the analysis counts the messages
+    it reads.  A file that is not YAML at all is left to rosbags (its error is reported).
+    """
+    try:
+        doc = yaml.safe_load(meta.read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return
+    info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
+    if not isinstance(info, dict):
+        return
+    damaged = "(metadata.yaml damaged or edited by hand?)"
+
+    def check(entry: Mapping[str, Any], where: str) -> None:
+        for keys in _METADATA_INTEGERS:
+            node: Any = entry
+            for k in keys:
+                if not isinstance(node, dict) or k not in node:
+                    node = _ABSENT
+                    break
+                node = node[k]
+            if node is not _ABSENT and _not_a_count(node):
+                raise BagError(meta, f"{where}.{'.'.join(keys)} is {node!r}, not a "
+                                     f"non-negative integer {damaged}")
+
+    root = "rosbag2_bagfile_information"
+    check(info, root)
+    for section in ("files", "topics_with_message_count"):
+        entries = info.get(section)
+        if entries is None:
+            continue
+        if not isinstance(entries, list):
+            raise BagError(meta, f"{root}.{section} is a {type(entries).__name__}, not a "
+                                 f"list {damaged}")
+        for i, entry in enumerate(entries):
+            if not isinstance(entry, dict):
+                raise BagError(meta, f"{root}.{section}[{i}] is {entry!r}, not a mapping "
+                                     f"{damaged}")
+            name = entry.get("path")
+            if section == "topics_with_message_count":
+                tm = entry.get("topic_metadata")
+                name = tm.get("name") if isinstance(tm, dict) else None
+            check(entry, f"{root}.{section}[{i}]" + (f" ({name})" if name else ""))
+
+
+_ABSENT = object()
+
+
 def _open_reader(path: PathLike) -> Tuple[Path, Reader]:
     """Open a bag with rosbags, turning every failure into a BagError."""
     p = Path(path)
@@ -1070,6 +1132,7 @@ def _open_reader(path: PathLike) -> Tuple[Path, Reader]:
     if p.is_dir():
         if not (p / "metadata.yaml").is_file():
             raise BagError(p, _diagnose_no_metadata(p))
+        _check_metadata_counts(p / "metadata.yaml")
     elif p.suffix not in (".mcap", ".db3"):
         raise BagError(p, "not a rosbag2 bag: expected a bag directory or a .mcap/.db3 file")
     try:
@@ -1166,6 +1229,48 @@ def read_bag(path: PathLike, topics: Optional[Iterable[str]] = None) -> Dict[str
             except Exception as exc:  # ReaderError, sqlite errors, ...
                 raise BagError(p, f"reading messages failed: {exc}") from None
         return {name: acc.result() for name, acc in accs.items()}
+    finally:
+        reader.close()
+
+
+def first_joint_names(path: PathLike, topics: Iterable[str]) -> Dict[str, Tuple[str, ...]]:
+    """``name`` of the first message of each JointState topic in ``topics`` (topics the
+    bag lacks or without a message are left out); the bag is read only until each
+    topic's first message.
+
+    Raises
+    ------
+    BagError
+        The bag cannot be read, a topic is not JointState, or a message does not decode.
+    """
+    p, reader = _open_reader(path)
+    try:
+        available = reader.topics
+        wanted = [t for t in dict.fromkeys(topics) if t in available]
+        for name in wanted:
+            if available[name].msgtype != JOINT_STATE:
+                raise BagError(p, f"topic {name} has type {available[name].msgtype}, not "
+                                  f"{JOINT_STATE}")
+        conns = [c for name in wanted for c in available[name].connections]
+        out: Dict[str, Tuple[str, ...]] = {}
+        if not conns:
+            return out
+        try:
+            for conn, _log, raw in reader.messages(connections=conns):
+                if conn.topic in out:
+                    continue
+                try:
+                    msg, _ = _deserialize_tolerant(raw, JOINT_STATE)
+                except ValueError as exc:
+                    raise BagError(p, f"topic {conn.topic}: message 0 {exc}") from None
+                out[conn.topic] = tuple(msg.name)
+                if len(out) == len(wanted):
+                    break
+        except BagError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - rosbags ReaderError, sqlite errors, ...
+            raise BagError(p, f"reading messages failed: {exc}") from None
+        return out
     finally:
         reader.close()
 

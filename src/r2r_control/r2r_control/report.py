@@ -43,15 +43,18 @@ samples is complete).  The metrics that need the whole run from its set-point ch
 (``tension_step``, ``settling_band``, ``settling_time``, ``overshoot_pct``) are null for
 an incomplete run or one whose data do not start at t = 0, never 0.
 
-Exit status: 0 on success; 2 for a bag that cannot be read (the message names the bag
-and the problem, e.g. the missing topic), bad arguments, or an output folder that is
-not empty (nothing is overwritten without ``--force``); 3 when a bag is incomplete (the
-figures and metrics are written all the same), unless ``--allow-incomplete`` (then 0).
+Exit status: 0 on success; 2 for a bag that cannot be read or is not the stack's (the
+message names the bag and the problem, e.g. the missing topic, foreign joint names,
+NaN values, backward stamps, a damaged metadata.yaml), bad arguments (``--transient``
+must be a finite time >= 0, ``--max-points`` an integer >= 4), or an output folder that
+is not empty (nothing is overwritten without ``--force``) or cannot be written (checked
+before any bag is read); always one line on stderr, never a traceback; 3 when a bag is
+incomplete (the figures and metrics are written all the same), unless
+``--allow-incomplete`` (then 0).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -62,6 +65,8 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from . import bagio
+from .cli_args import (OneLineParser, check_writable_output, integer, number,
+                       one_line)
 from .core.metrics import json_safe, summarize, total_variation
 
 #: Settling band: ``max(SETTLING_FRACTION * |tension step|, SETTLING_MIN)`` (N).
@@ -723,7 +728,8 @@ def report(bags: Sequence[str], output: str, labels: Optional[Sequence[str]] = N
     FileExistsError
         ``output`` holds files of an earlier report (and not ``force``).
     ValueError
-        Wrong number of labels, or no bag.
+        Wrong number of labels, no bag, a ``transient`` that is not a finite time >= 0
+        or ``max_points`` not an integer >= 4.
     """
     from .analysis import load_run
 
@@ -731,6 +737,12 @@ def report(bags: Sequence[str], output: str, labels: Optional[Sequence[str]] = N
     bags = [str(b) for b in bags]
     if not bags:
         raise ValueError("no bag given")
+    if isinstance(transient, bool) or not isinstance(transient, (int, float)) or \
+            not math.isfinite(transient) or transient < 0:
+        raise ValueError(f"transient must be a finite time >= 0 s, got {transient!r}")
+    if isinstance(max_points, bool) or not isinstance(max_points, (int, np.integer)) or \
+            max_points < 4:
+        raise ValueError(f"max_points must be an integer >= 4, got {max_points!r}")
     if labels is None:
         labels = default_labels(bags)
     labels = [str(x) for x in labels]
@@ -789,35 +801,45 @@ def report(bags: Sequence[str], output: str, labels: Optional[Sequence[str]] = N
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="report", description="Figures (paper Figs. 5-13) and metrics of recorded runs.")
     parser.add_argument("bags", nargs="+", metavar="BAG", help="bag folders (or .mcap/.db3)")
     parser.add_argument("--output", required=True, metavar="DIR",
                         help="folder for the figures and metrics (must be empty or absent)")
-    parser.add_argument("--transient", type=float, default=0.5,
+    parser.add_argument("--transient", type=number(0.0, what="a finite time >= 0 s"),
+                        default=0.5,
                         help="errors are measured from this time on, s (default 0.5)")
     parser.add_argument("--labels", default=None,
                         help="comma-separated run labels (default: the bag folder names)")
-    parser.add_argument("--max-points", type=int, default=MAX_POINTS,
-                        help=f"most points per drawn line (default {MAX_POINTS})")
+    parser.add_argument("--max-points", type=integer(4, "an integer >= 4"),
+                        default=MAX_POINTS,
+                        help=f"most points per drawn line, at least 4 (default {MAX_POINTS})")
     parser.add_argument("--force", action="store_true",
                         help="write into a non-empty output folder, overwriting an earlier report")
     parser.add_argument("--allow-incomplete", action="store_true",
                         help="exit 0 for incomplete bags (still warned about and marked "
                              "complete: false in metrics.json); default: exit 3")
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:       # --help (0) or a bad option (2, its line printed)
+        return int(exc.code or 0)
     labels = None
     if args.labels is not None:
         labels = [x.strip() for x in args.labels.split(",")]
+        if any(not x for x in labels):
+            print(f"report: error: argument --labels: empty label in {args.labels!r} "
+                  "(see --help)", file=sys.stderr)
+            return 2
+    # Top-level guard: every problem of the bags, the options or the output folder is
+    # one line on stderr and exit 2 (BagError: a bag; ValueError: labels and options;
+    # OSError: the output folder, FileExistsError included).
     try:
+        check_writable_output(args.output)
         _check_output(args.output, args.force, strict=True)
         rows = report(args.bags, args.output, labels, args.transient, force=args.force,
                       max_points=args.max_points)
-    except bagio.BagError as exc:
-        print(f"report: {exc}", file=sys.stderr)
-        return 2
-    except (FileExistsError, ValueError) as exc:
-        print(f"report: {exc}", file=sys.stderr)
+    except (bagio.BagError, ValueError, OSError) as exc:
+        print(f"report: {one_line(exc)}", file=sys.stderr)
         return 2
     incomplete = [label for label, row in rows.items() if not row.get("complete", True)]
     if incomplete:

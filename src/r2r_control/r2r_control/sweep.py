@@ -24,8 +24,14 @@ where the runs go:
 
 * default: ``concurrent.futures.ProcessPoolExecutor`` with N local worker processes;
 * ``--scheduler dask-local``: a ``dask.distributed.LocalCluster`` of N worker processes;
-* ``--scheduler tcp://host:8786``: an existing Dask cluster (``Client(address)``); its
-  workers must be able to ``import r2r_control`` (same package version).
+* ``--scheduler tcp://host:8786`` (or ``host:8786``): an existing Dask cluster
+  (``Client(address)``); its workers must be able to ``import r2r_control`` (same
+  package version).  The address is checked before anything starts (another scheme
+  such as ``http://``, no port: exit 2), and the connection is bounded by
+  ``--scheduler-timeout`` (default 15 s): the scheduler's handshake is read with plain
+  sockets first (:func:`probe_scheduler`), so a port where nothing answers, or
+  something that is not a Dask scheduler (an HTTP server, garbage), is one line and
+  exit 2, as is a scheduler without a worker.
 
 Both Dask variants use ``Client.get_executor()``, a ``concurrent.futures`` executor, so
 the runs are submitted by the same code path as the local pool.  Dask is optional
@@ -52,12 +58,13 @@ whose objective is not finite count only when no run completed.
 
 Exit status: 0 when every run completed (possibly with an end reason), 1 when a run
 raised an exception (its row says ``error: ...``), 2 for bad arguments (unknown
-parameter, bad ``--grid``/``--vary`` syntax, values out of range, missing Dask).
+parameter, bad ``--grid``/``--vary`` syntax, values out of range or not finite, a bad
+or unusable ``--scheduler``, missing Dask, an ``--output`` that cannot be written,
+checked before the runs): one line on stderr, never a traceback.
 """
 
 from __future__ import annotations
 
-import argparse
 import concurrent.futures as cf
 import contextlib
 import csv
@@ -69,11 +76,16 @@ import json
 import math
 import multiprocessing
 import os
+import re
+import socket
+import struct
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any, Dict, Iterator, List, Mapping, Optional, Sequence, Tuple
 
+from .cli_args import OneLineParser, check_writable_output, integer, number, one_line
 from .core import parameters as P
 from .core.metrics import json_safe
 
@@ -297,6 +309,8 @@ def plan_sweep(base: Mapping[str, Any], grid: Sequence[Tuple[str, List[Any]]] = 
                          "--monte-carlo N --vary NAME=lo:hi")
     if samples < 0:
         raise SweepError("--monte-carlo N needs N >= 1")
+    if samples and (seed is not None and (not isinstance(seed, int) or seed < 0)):
+        raise SweepError(f"--seed must be an integer >= 0, got {seed!r}")
     grid_names = [g[0] for g in grid]
     mc_names = [v.name for v in vary]
     clash = set(grid_names) & set(mc_names)
@@ -332,7 +346,7 @@ def plan_sweep(base: Mapping[str, Any], grid: Sequence[Tuple[str, List[Any]]] = 
             if len(errors) >= 5:
                 break
     if errors:
-        raise SweepError("invalid parameter set(s):\n  " + "\n  ".join(errors))
+        raise SweepError("invalid parameter set(s): " + "; ".join(errors))
     return SweepPlan(base=flat, varied=grid_names + mc_names, runs=runs, kind=kind,
                      grid_names=grid_names, mc_names=mc_names, samples=samples,
                      seed=seed if samples else None)
@@ -376,7 +390,16 @@ def run_batch(param_sets: Sequence[Mapping[str, Any]], executor: cf.Executor,
     rows: List[Optional[Dict[str, Any]]] = [None] * len(param_sets)
     done = 0
     for fut in cf.as_completed(futures):
-        rows[futures[fut]] = fut.result()
+        try:
+            rows[futures[fut]] = fut.result()
+        except Exception as exc:  # noqa: BLE001 - the executor could not run run_one at
+            # all (a Dask worker without r2r_control: ModuleNotFoundError; a worker lost:
+            # KilledWorker / BrokenProcessPool): that run's row says so
+            row = {k: float("nan") for k in METRICS}
+            row["end_reason"] = row["error"] = (f"error: not run by the executor: "
+                                                f"{type(exc).__name__}: {one_line(exc)}")
+            row["wall_s"] = float("nan")
+            rows[futures[fut]] = row
         done += 1
         if progress is not None:
             progress(done, len(param_sets))
@@ -391,9 +414,198 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+#: Seconds to connect to a Dask scheduler (``--scheduler-timeout``): the TCP connection,
+#: its handshake and the client's registration, each bounded.
+DEFAULT_SCHEDULER_TIMEOUT = 15.0
+#: Largest handshake a Dask scheduler is believed to send (it is ~60 bytes).
+_MAX_HANDSHAKE = 1 << 20
+_HOST = re.compile(r"^(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9]([A-Za-z0-9.-]*[A-Za-z0-9])?)$")
+_SCHEDULER_FORMS = "dask-local, tcp://HOST:PORT or HOST:PORT (e.g. tcp://10.0.0.5:8786)"
+
+
+@dataclass(frozen=True)
+class SchedulerAddress:
+    """A parsed ``--scheduler``: ``local`` (``dask-local``) or ``host``/``port``."""
+
+    text: str
+    local: bool = False
+    host: str = ""
+    port: int = 0
+
+    @property
+    def address(self) -> str:
+        """``tcp://host:port`` (what ``Client`` is given), or ``dask-local``."""
+        return "dask-local" if self.local else f"tcp://{self.host}:{self.port}"
+
+
+def parse_scheduler(text: str) -> SchedulerAddress:
+    """Check a ``--scheduler`` value before anything is started.
+
+    Accepted: ``dask-local``, ``tcp://HOST:PORT`` and ``HOST:PORT`` (HOST a name, an
+    IPv4 address or a bracketed IPv6 address; PORT 1-65535).
+
+    Raises
+    ------
+    SweepError
+        For anything else (another scheme such as ``http://``, no port, a bad port or
+        host), naming the accepted forms.
+    """
+    raw = str(text).strip()
+    if raw == "dask-local":
+        return SchedulerAddress(raw, local=True)
+    rest = raw
+    if "://" in raw:
+        scheme, rest = raw.split("://", 1)
+        if scheme != "tcp":
+            hint = (" (a Dask scheduler speaks its own protocol over tcp://; "
+                    "http://HOST:8787 is its dashboard, not the scheduler)"
+                    if scheme in ("http", "https") else "")
+            raise SweepError(f"--scheduler {raw!r}: scheme {scheme}:// is not supported"
+                             f"{hint}; expected {_SCHEDULER_FORMS}")
+    host, sep, port_text = rest.rpartition(":")
+    if not sep or not host or not port_text:
+        raise SweepError(f"--scheduler {raw!r}: expected {_SCHEDULER_FORMS}")
+    if not _HOST.match(host):
+        raise SweepError(f"--scheduler {raw!r}: {host!r} is not a host name or address; "
+                         f"expected {_SCHEDULER_FORMS}")
+    if not port_text.isdigit() or not 1 <= int(port_text) <= 65535:
+        raise SweepError(f"--scheduler {raw!r}: port {port_text!r} is not a number in "
+                         f"1-65535; expected {_SCHEDULER_FORMS}")
+    return SchedulerAddress(raw, host=host.strip("[]"), port=int(port_text))
+
+
+def _recv_exactly(sock: socket.socket, n: int, deadline: float) -> bytes:
+    buf = bytearray()
+    while len(buf) < n:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            raise socket.timeout("timed out")
+        sock.settimeout(left)
+        chunk = sock.recv(min(n - len(buf), 65536))
+        if not chunk:
+            raise EOFError(f"the peer closed the connection after {len(buf)} bytes")
+        buf += chunk
+    return bytes(buf)
+
+
+def probe_scheduler(where: SchedulerAddress, timeout: float = DEFAULT_SCHEDULER_TIMEOUT
+                    ) -> None:
+    """Check, within ``timeout`` s in all, that a Dask scheduler answers at ``where``.
+
+    A scheduler sends its handshake as soon as it accepts a connection: a length (8
+    bytes) and that many bytes of Dask frames.  This is read here with plain sockets
+    and bounded waits, because Dask itself waits for the handshake without a timeout
+    (a server that accepts and says nothing, e.g. an HTTP server, hung the sweep) and
+    takes the first 8 bytes of any answer as a length to allocate (3 EiB for "HTTP/1.0").
+
+    Raises
+    ------
+    SweepError
+        Naming the address and what went wrong: the host is unknown, nothing listens,
+        no answer, or an answer that is not a Dask handshake.
+    """
+    addr = where.address
+    deadline = time.monotonic() + timeout
+    try:
+        sock = socket.create_connection((where.host, where.port), timeout=timeout)
+    except socket.gaierror as exc:
+        raise SweepError(f"--scheduler {addr}: unknown host {where.host!r} "
+                         f"({exc.strerror or exc})") from None
+    except socket.timeout:
+        raise SweepError(f"--scheduler {addr}: no connection within {timeout:g} s "
+                         "(host down or port filtered?)") from None
+    except OSError as exc:
+        raise SweepError(f"--scheduler {addr}: cannot connect to a Dask scheduler "
+                         f"({exc.strerror or exc})") from None
+    not_dask = "it is not a Dask scheduler (is another server on that port?)"
+    with sock:
+        try:
+            head = _recv_exactly(sock, 8, deadline)
+            (size,) = struct.unpack("Q", head)  # as distributed.comm.tcp frames it
+            if not 8 <= size <= _MAX_HANDSHAKE:
+                raise SweepError(f"--scheduler {addr}: answers, but not in the Dask "
+                                 f"protocol (its first bytes {head!r} would announce a "
+                                 f"message of {size} bytes): {not_dask}")
+            body = _recv_exactly(sock, size, deadline)
+        except socket.timeout:
+            raise SweepError(f"--scheduler {addr}: accepts connections but sent no Dask "
+                             f"handshake within {timeout:g} s (a scheduler sends one at "
+                             f"once): {not_dask}") from None
+        except EOFError as exc:
+            raise SweepError(f"--scheduler {addr}: closed the connection without a "
+                             f"complete Dask handshake ({exc}): {not_dask}") from None
+        except OSError as exc:
+            raise SweepError(f"--scheduler {addr}: the connection failed during the "
+                             f"handshake ({exc.strerror or exc})") from None
+    import logging
+
+    from distributed.protocol import loads
+    from distributed.protocol.utils import unpack_frames
+
+    # Dask logs a CRITICAL "Failed to deserialize" with a traceback for bad bytes: this
+    # answer is reported in one line instead.
+    dask_log = logging.getLogger("distributed.protocol.core")
+    was_disabled, dask_log.disabled = dask_log.disabled, True
+    try:
+        frames, pending = unpack_frames(body, partial=True)
+        message = loads(frames, deserialize=False)
+    except Exception as exc:  # noqa: BLE001 - Dask's decoder on bytes of an unknown
+        # peer: struct.error, msgpack's ExtraData/FormatError/ValueError, MemoryError for
+        # absurd frame lengths, ...: all mean "not a Dask handshake"
+        detail = one_line(exc)[:200]
+        raise SweepError(f"--scheduler {addr}: answers, but its handshake does not decode "
+                         f"({type(exc).__name__}{': ' + detail if detail else ''}): "
+                         f"{not_dask}") from None
+    finally:
+        dask_log.disabled = was_disabled
+    if pending or not isinstance(message, dict):
+        raise SweepError(f"--scheduler {addr}: answers, but not with a Dask handshake "
+                         f"(got {type(message).__name__}): {not_dask}")
+
+
+def connect_client(where: SchedulerAddress, timeout: float = DEFAULT_SCHEDULER_TIMEOUT):
+    """A ``dask.distributed.Client`` of the scheduler at ``where``, within bounded time.
+
+    :func:`probe_scheduler` first; then ``Client(address, timeout=timeout)`` in a thread
+    that is given ``timeout`` + 5 s (a peer that passes the probe and then stalls would
+    otherwise hold the sweep for ever).
+
+    Raises
+    ------
+    SweepError
+        Every failure, in one line naming the address.
+    """
+    from dask.distributed import Client
+
+    probe_scheduler(where, timeout)
+    box: Dict[str, Any] = {}
+
+    def connect() -> None:
+        try:
+            box["client"] = Client(where.address, timeout=timeout, set_as_default=False)
+        except Exception as exc:  # noqa: BLE001 - any failure of Dask's connect (OSError,
+            # TimeoutError, decoding errors of a bad peer, ImportError of a version
+            # mismatch) is reported to the caller below
+            box["error"] = exc
+
+    thread = threading.Thread(target=connect, name="sweep-dask-connect", daemon=True)
+    thread.start()
+    thread.join(timeout + 5.0)
+    if thread.is_alive():
+        raise SweepError(f"--scheduler {where.address}: the Dask client did not connect "
+                         f"within {timeout + 5.0:g} s (the scheduler stopped answering?)")
+    if "error" in box:
+        exc = box["error"]
+        detail = one_line(exc)[:300] or f"no answer within {timeout:g} s"
+        raise SweepError(f"--scheduler {where.address}: cannot connect to the Dask "
+                         f"scheduler ({type(exc).__name__}: {detail})")
+    return box["client"]
+
+
 @contextlib.contextmanager
 def open_executor(workers: Optional[int] = None, scheduler: Optional[str] = None,
-                  log=None) -> Iterator[cf.Executor]:
+                  log=None, *, scheduler_timeout: float = DEFAULT_SCHEDULER_TIMEOUT
+                  ) -> Iterator[cf.Executor]:
     """The executor the runs are submitted to (see the module doc).
 
     Local pools use the ``spawn`` start method: the workers do not inherit the parent's
@@ -403,8 +615,10 @@ def open_executor(workers: Optional[int] = None, scheduler: Optional[str] = None
     Raises
     ------
     SweepError
-        If ``scheduler`` is given and dask.distributed is not installed, or is not
-        ``dask-local`` / a ``tcp://``-style address.
+        If ``scheduler`` is given and is not ``dask-local``, ``tcp://HOST:PORT`` or
+        ``HOST:PORT`` (:func:`parse_scheduler`), dask.distributed is not installed, or
+        no Dask scheduler answers there within ``scheduler_timeout`` s
+        (:func:`connect_client`).
     """
     n = workers or default_workers()
     if not scheduler:
@@ -412,9 +626,11 @@ def open_executor(workers: Optional[int] = None, scheduler: Optional[str] = None
                                     mp_context=multiprocessing.get_context("spawn")) as ex:
             yield ex
         return
-    if scheduler != "dask-local" and "://" not in scheduler:
-        raise SweepError(f"--scheduler {scheduler!r}: expected dask-local or an address such "
-                         "as tcp://host:8786")
+    where = parse_scheduler(scheduler)
+    if not (isinstance(scheduler_timeout, (int, float)) and math.isfinite(scheduler_timeout)
+            and scheduler_timeout > 0):
+        raise SweepError(f"--scheduler-timeout must be a finite time > 0 s, got "
+                         f"{scheduler_timeout!r}")
     try:
         from dask.distributed import Client, LocalCluster
     except ImportError as exc:
@@ -422,7 +638,7 @@ def open_executor(workers: Optional[int] = None, scheduler: Optional[str] = None
                          f"installed ({exc}); install it with "
                          "'pip install dask distributed' (pinned in requirements.txt), or "
                          "run without --scheduler to use the local process pool") from None
-    if scheduler == "dask-local":
+    if where.local:
         # processes, one thread each: a run is pure Python and holds the GIL
         with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                           host="127.0.0.1", dashboard_address=None) as cluster, \
@@ -432,15 +648,20 @@ def open_executor(workers: Optional[int] = None, scheduler: Optional[str] = None
                     f"{cluster.scheduler_address}")
             yield client.get_executor()
         return
-    try:
-        client = Client(scheduler, timeout=15)
-    except (OSError, TimeoutError) as exc:
-        raise SweepError(f"--scheduler {scheduler}: cannot connect to the Dask scheduler "
-                         f"({exc})") from None
+    client = connect_client(where, scheduler_timeout)
     with client:
-        if log:
+        workers_info = client.scheduler_info().get("workers", {})
+        if not workers_info:
+            try:
+                client.wait_for_workers(1, timeout=scheduler_timeout)
+            except OSError:         # TimeoutError: still no worker
+                raise SweepError(f"--scheduler {where.address}: the Dask scheduler has no "
+                                 f"worker (waited {scheduler_timeout:g} s for one); start "
+                                 "workers with 'dask worker "
+                                 f"{where.address}'") from None
             workers_info = client.scheduler_info().get("workers", {})
-            log(f"dask scheduler {scheduler} with {len(workers_info)} worker(s)")
+        if log:
+            log(f"dask scheduler {where.address} with {len(workers_info)} worker(s)")
         yield client.get_executor()
 
 
@@ -695,10 +916,23 @@ class SweepOutcome:
 
 def run_sweep(plan: SweepPlan, output: Optional[str], *, objective: str = DEFAULT_OBJECTIVE,
               workers: Optional[int] = None, scheduler: Optional[str] = None,
-              sources: Sequence[str] = (), plot: bool = True, log=print) -> SweepOutcome:
-    """Run a planned sweep and (if ``output``) write its results files."""
+              sources: Sequence[str] = (), plot: bool = True, log=print,
+              scheduler_timeout: float = DEFAULT_SCHEDULER_TIMEOUT) -> SweepOutcome:
+    """Run a planned sweep and (if ``output``) write its results files.
+
+    Raises
+    ------
+    SweepError
+        A bad ``objective`` or ``scheduler`` (see :func:`open_executor`).
+    OSError
+        ``output`` cannot be written (checked before the runs start).
+    """
     if objective not in METRICS:
         raise SweepError(f"--objective {objective!r}: expected one of {', '.join(METRICS)}")
+    if scheduler:
+        parse_scheduler(scheduler)
+    if output:
+        check_writable_output(output)
     n = workers or default_workers()
     t0 = time.perf_counter()
     step = max(1, len(plan.runs) // 10)
@@ -707,7 +941,7 @@ def run_sweep(plan: SweepPlan, output: Optional[str], *, objective: str = DEFAUL
         if log and (done % step == 0 or done == total):
             log(f"  {done}/{total} runs done ({time.perf_counter() - t0:.1f} s)")
 
-    with open_executor(n, scheduler, log=log) as ex:
+    with open_executor(n, scheduler, log=log, scheduler_timeout=scheduler_timeout) as ex:
         rows = run_batch([plan.params(i) for i in range(len(plan.runs))], ex, progress)
     wall = time.perf_counter() - t0
     best = best_index(rows, objective)
@@ -754,44 +988,60 @@ def run_sweep(plan: SweepPlan, output: Optional[str], *, objective: str = DEFAUL
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="sweep", description=__doc__.split("\n")[0],
-        epilog="Exit status: 0 done, 1 some run raised an error, 2 bad arguments.")
+        epilog="Exit status: 0 done, 1 some run raised an error, 2 bad arguments (one line "
+               "on stderr).")
     parser.add_argument("--params-file", action="append", default=[],
                         help="base ROS 2 parameter file (repeatable; later files override); "
                              "default: the built-in defaults (the paper scenario, HGDOB)")
     parser.add_argument("--grid", action="append", default=[], metavar="NAME=V1,V2,...",
                         help="sweep NAME over the values (or NAME=start:stop:count); "
                              "repeatable: the Cartesian product is run")
-    parser.add_argument("--monte-carlo", type=int, default=0, metavar="N",
+    parser.add_argument("--monte-carlo", type=integer(0, "an integer N >= 1"), default=0,
+                        metavar="N",
                         help="N random runs (per grid point) drawn from the --vary ranges")
     parser.add_argument("--vary", action="append", default=[], metavar="NAME=LO:HI[:log]",
                         help="Monte Carlo range of NAME (uniform, or log-uniform)")
-    parser.add_argument("--seed", type=int, default=0, help="Monte Carlo seed (default 0)")
+    parser.add_argument("--seed", type=integer(0, "an integer >= 0"), default=0,
+                        help="Monte Carlo seed, >= 0 (default 0)")
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help="fix a parameter for every run (repeatable)")
-    parser.add_argument("--duration", type=float, default=None,
+    parser.add_argument("--duration", type=number(0.0, strict=True,
+                                                  what="a finite time > 0 s"),
+                        default=None,
                         help="loop.duration of every run, s (same as --set loop.duration=S)")
     parser.add_argument("--objective", default=DEFAULT_OBJECTIVE,
                         help=f"metric to minimise (default {DEFAULT_OBJECTIVE}); one of "
                              + ", ".join(METRICS))
-    parser.add_argument("--workers", type=int, default=None,
+    parser.add_argument("--workers", type=integer(1, "an integer N >= 1"), default=None,
                         help=f"worker processes (default: every core, here {default_workers()})")
     parser.add_argument("--scheduler", default=None, metavar="dask-local|tcp://HOST:PORT",
-                        help="run on Dask distributed instead of the local process pool")
+                        help="run on Dask distributed instead of the local process pool: "
+                             "dask-local, tcp://HOST:PORT or HOST:PORT")
+    parser.add_argument("--scheduler-timeout", type=number(0.0, strict=True,
+                                                           what="a finite time > 0 s"),
+                        default=DEFAULT_SCHEDULER_TIMEOUT, metavar="S",
+                        help="give up connecting to a --scheduler address after S s "
+                             f"(default {DEFAULT_SCHEDULER_TIMEOUT:g})")
     parser.add_argument("--output", default=None,
                         help="results folder (default bags/sweep_<kind>_<UTC time>)")
     parser.add_argument("--no-plot", action="store_true", help="do not write sweep.png")
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:       # --help (0) or a bad option (2, its line printed)
+        return int(exc.code or 0)
 
+    # Top-level guard: bad options and parameter sets (SweepError, a ValueError), a
+    # scheduler that cannot be used (SweepError) and an output folder that cannot be
+    # written (OSError) are one line on stderr and exit 2.
+    remote = False
     try:
         if args.objective not in METRICS:
             raise SweepError(f"--objective {args.objective!r}: expected one of "
                              f"{', '.join(METRICS)}")
-        if args.workers is not None and args.workers < 1:
-            raise SweepError("--workers needs N >= 1")
-        if args.monte_carlo < 0:
-            raise SweepError("--monte-carlo needs N >= 1")
+        where = parse_scheduler(args.scheduler) if args.scheduler else None
+        remote = where is not None and not where.local
         fixed = parse_set(args.set)
         if args.duration is not None:
             fixed["loop.duration"] = parse_value("loop.duration", repr(args.duration),
@@ -806,18 +1056,20 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         plan = plan_sweep(base, grid, vary, args.monte_carlo, args.seed, fixed)
         output = args.output or os.path.join(
             "bags", f"sweep_{plan.kind}_{_dt.datetime.now(_dt.timezone.utc):%Y%m%dT%H%M%SZ}")
+        check_writable_output(output)
         n = args.workers or default_workers()
-        remote = bool(args.scheduler and "://" in args.scheduler)
-        where = (f"on the Dask cluster at {args.scheduler}" if remote else
-                 f"on {n} worker(s) " + ("(dask LocalCluster)" if args.scheduler
-                                         else "(local processes)"))
+        where_text = (f"on the Dask cluster at {where.address}" if remote else
+                      f"on {n} worker(s) " + ("(dask LocalCluster)" if where
+                                              else "(local processes)"))
         print(f"sweep: {len(plan.runs)} runs ({plan.kind.replace('_', ' x ')}; varied: "
-              f"{', '.join(plan.varied)}) {where}", flush=True)
+              f"{', '.join(plan.varied)}) {where_text}", flush=True)
         outcome = run_sweep(plan, output, objective=args.objective, workers=n,
-                            scheduler=args.scheduler, sources=args.params_file,
-                            plot=not args.no_plot, log=lambda s: print(s, flush=True))
-    except SweepError as exc:
-        print(f"sweep: error: {exc}", file=sys.stderr)
+                            scheduler=where.address if where else None,
+                            sources=args.params_file, plot=not args.no_plot,
+                            log=lambda s: print(s, flush=True),
+                            scheduler_timeout=args.scheduler_timeout)
+    except (ValueError, OSError) as exc:
+        print(f"sweep: error: {one_line(exc)}", file=sys.stderr)
         return 2
     rows = outcome.rows
     errors = [i for i, r in enumerate(rows) if r.get("error")]

@@ -57,15 +57,18 @@ Start and end
     the publishing phase alone.
 
 Exit status: 0 at the end of the bag or on SIGINT/SIGTERM; 2 for a missing, truncated
-or foreign bag, an unknown topic or message type, or bad arguments (a one-line error,
-checked before joining the ROS graph); 1 when ``--wait-timeout`` expires or publishing
-fails.
+or foreign bag, a damaged metadata.yaml (e.g. a message count that is not a
+non-negative integer), an unknown topic or message type, or bad arguments (``--rate``,
+``--wait-timeout``, ``--settle``, ``--ack-timeout`` finite and >= 0, ``--depth`` >= 1,
+``--wait-subscribers`` >= 0): a one-line error, checked before joining the ROS graph,
+never a traceback; 1 when ``--wait-timeout`` expires or publishing fails.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import signal
 import struct
 import sys
@@ -73,6 +76,7 @@ import time
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from r2r_control import bagio, topics
+from r2r_control.cli_args import OneLineParser, integer, number, one_line
 
 DEFAULT_TOPICS = (topics.MEASUREMENT, topics.TRUTH, topics.CLOCK)
 #: Left out of ``--all`` (replaying parameter events would confuse live nodes).
@@ -92,12 +96,14 @@ class ReplayError(Exception):
 # Arguments and bag
 # ------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    seconds = number(0.0, what="a finite time >= 0 s")
+    parser = OneLineParser(
         prog="replay",
         description="Republish a recorded bag's topics (raw CDR) with their original "
                     "timing, scaled by --rate.")
     parser.add_argument("bag", help="bag folder (or .mcap/.db3 file)")
-    parser.add_argument("--rate", type=float, default=1.0,
+    parser.add_argument("--rate", type=number(0.0, what="a finite factor >= 0"),
+                        default=1.0,
                         help="speed factor: 2.0 = twice as fast, 0 = as fast as possible "
                              "(default 1.0)")
     parser.add_argument("--topics", action="append", default=None, metavar="TOPICS",
@@ -109,22 +115,24 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--clock-source", choices=("stamps", "bag"), default="stamps",
                         help="stamps: a /clock before every new sample stamp (default); "
                              "bag: the bag's own /clock messages")
-    parser.add_argument("--wait-subscribers", type=int, default=0, metavar="N",
+    parser.add_argument("--wait-subscribers", type=integer(0, "an integer >= 0"),
+                        default=0, metavar="N",
                         help="wait for N subscriptions on --wait-topic before starting "
                              "(default 0)")
     parser.add_argument("--wait-topic", default=None,
                         help="topic whose subscriptions --wait-subscribers counts "
                              "(default /r2r/measurement if replayed, else the first topic)")
-    parser.add_argument("--wait-timeout", type=float, default=0.0, metavar="S",
+    parser.add_argument("--wait-timeout", type=seconds, default=0.0, metavar="S",
                         help="give up waiting for subscribers after S seconds, exit 1 "
                              "(default 0: wait forever)")
-    parser.add_argument("--settle", type=float, default=0.5, metavar="S",
+    parser.add_argument("--settle", type=seconds, default=0.5, metavar="S",
                         help="seconds between the subscribers showing up and the first "
                              "message (default 0.5; only with --wait-subscribers)")
-    parser.add_argument("--ack-timeout", type=float, default=5.0, metavar="S",
+    parser.add_argument("--ack-timeout", type=seconds, default=5.0, metavar="S",
                         help="at the end, wait at most S s until every reliable subscriber "
                              "has acknowledged every message (default 5; 0: do not wait)")
-    parser.add_argument("--depth", type=int, default=DEFAULT_DEPTH,
+    parser.add_argument("--depth", type=integer(1, "an integer >= 1"),
+                        default=DEFAULT_DEPTH,
                         help=f"least history depth of the volatile publishers (default "
                              f"{DEFAULT_DEPTH})")
     return parser
@@ -147,8 +155,14 @@ class Plan:
     def __init__(self, args: argparse.Namespace, log=print) -> None:
         from rosbags.rosbag2 import Reader
 
-        if not args.rate >= 0.0:
-            raise ReplayError(f"--rate must be >= 0, got {args.rate}")
+        # (the command line refuses these already; this is for other callers)
+        if not (math.isfinite(args.rate) and args.rate >= 0.0):
+            raise ReplayError(f"--rate must be a finite factor >= 0, got {args.rate}")
+        for name in ("wait_timeout", "settle", "ack_timeout"):
+            value = getattr(args, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ReplayError(f"--{name.replace('_', '-')} must be a finite time >= 0 "
+                                  f"s, got {value}")
         if args.wait_subscribers < 0:
             raise ReplayError("--wait-subscribers must be >= 0")
         if args.depth < 1:
@@ -200,6 +214,27 @@ class Plan:
             if msgtype is None:
                 raise ReplayError(f"bag {self.path}: topic {t} has connections of several "
                                   "types")
+        # The stack's topics must have the stack's types and, for the signals, its
+        # layout: another robot's joint names on /r2r/measurement would feed foreign
+        # data to the stack's nodes.
+        for t in selected:
+            expected_type = bagio.EXPECTED_TYPES.get(t)
+            if expected_type is not None and self.types[t] not in (None, expected_type):
+                raise ReplayError(f"bag {self.path}: topic {t} has type {self.types[t]}, but "
+                                  f"the R2R stack publishes {expected_type} on it")
+        stack_signals = [t for t in selected if t in topics.SIGNAL_TOPICS
+                         and self.types[t] == topics.JOINT_STATE]
+        try:
+            names = bagio.first_joint_names(self.path, stack_signals)
+        except bagio.BagError as exc:
+            raise ReplayError(str(exc)) from None
+        for t, found in names.items():
+            expected = tuple(topics.SIGNAL_TOPICS[t][1])
+            if found != expected:
+                raise ReplayError(
+                    f"bag {self.path}: {t} has names {list(found)}, expected "
+                    f"{list(expected)} (the layout of the R2R stack): not replayed into the "
+                    "stack's nodes")
         self.classes = {t: import_message(msgtype) for t, msgtype in self.types.items()}
         try:
             reader = Reader(self.path)
@@ -428,10 +463,13 @@ def main(args: Optional[Sequence[str]] = None) -> int:
 
     argv = list(sys.argv[1:] if args is None else args)
     parsed = build_parser().parse_args(remove_ros_args(["replay"] + argv)[1:])
+    # Top-level guard (before joining the ROS graph): a bag that cannot be replayed
+    # (ReplayError, BagError), a bad value (ValueError) or an unreadable file (OSError)
+    # is one line on stderr and exit 2.
     try:
         plan = Plan(parsed, log=lambda line: print(line, file=sys.stderr))
-    except ReplayError as exc:
-        print(f"replay: {exc}", file=sys.stderr)
+    except (ReplayError, bagio.BagError, ValueError, OSError) as exc:
+        print(f"replay: {one_line(exc)}", file=sys.stderr)
         return 2
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     context = None
@@ -446,8 +484,8 @@ def main(args: Optional[Sequence[str]] = None) -> int:
         if node is not None:
             node.get_logger().info(f"{stop}: stopping the replay")
         status = 0
-    except ReplayError as exc:
-        print(f"replay: {exc}", file=sys.stderr)
+    except (ReplayError, bagio.BagError) as exc:     # the bag, while replaying it
+        print(f"replay: {one_line(exc)}", file=sys.stderr)
         status = 2
     except Exception as exc:  # noqa: BLE001 - e.g. bad --ros-args, rcl errors
         if context is None and type(exc).__name__ in ("RCLError", "UnknownROSArgsError"):
