@@ -42,14 +42,17 @@ RUN_PARAMETERS = "/r2r/run_parameters"
 DIAGNOSTICS = {node: f"/r2r/{node}/diagnostics" for node in ("plant", "observer", "controller")}
 PARAMETER_EVENTS = "/parameter_events"
 #: The recorder's own latched status: JSON ``{"state", "bag", "node"}``; state is
-#: ``ready`` (it hears /r2r/measurement: a lockstep plant may start), ``complete`` (every
-#: sample of the run is in the bag: the producers may leave) or ``closed``.
+#: ``starting``, ``ready`` (it hears /r2r/measurement: a lockstep plant may start),
+#: ``complete`` (it has fetched what it could -- every sample, or it gave up after
+#: ``recorder.repair_timeout`` -- so the producers may leave) or ``closed``.
 RECORDER_STATUS = "/r2r/recorder/status"
 #: Repair of samples DDS did not deliver to the recorder: the recorder asks on
-#: REPAIR_REQUEST (JSON ``{"id", "topic", "ranges": [[first_ns, last_ns], ...],
-#: "period_ns"}``); the producer of ``topic`` re-publishes what its history holds on
-#: ``repair_topic(topic)`` and then answers on REPAIR_DONE (JSON ``{"id", "topic",
-#: "node", "sent", "unavailable"}``).
+#: REPAIR_REQUEST (JSON ``{"id", "topic", "ranges": [[first_k, last_k], ...],
+#: "period_ns"}``, inclusive ranges of sample indices k, stamped k * period_ns); the
+#: producer of ``topic`` re-publishes what its history holds on ``repair_topic(topic)``
+#: and then answers on REPAIR_DONE (JSON ``{"id", "topic", "node", "sent",
+#: "unavailable", "evicted"}``: index ranges it never published, and ranges it published
+#: but no longer holds, ``loop.history_depth``).
 REPAIR_REQUEST = "/r2r/repair/request"
 REPAIR_DONE = "/r2r/repair/done"
 

@@ -84,8 +84,8 @@ class ControllerNode(StackNode):
         self.smc = make_controller(self.params)      # CascadedSMC or the PI baseline
         self.lockstep = self.params["loop.mode"] == "lockstep"
 
-        self.pub_cmd = self.create_publisher(JointState, topics.COMMAND, QOS_PUBLISH)
-        self.pub_int = self.create_publisher(JointState, topics.INTERNALS, QOS_PUBLISH)
+        self.pub_cmd = self.create_signal_publisher(JointState, topics.COMMAND, QOS_PUBLISH)
+        self.pub_int = self.create_signal_publisher(JointState, topics.INTERNALS, QOS_PUBLISH)
         qos_in = QOS_CONTROL if self.lockstep else QOS_REALTIME_INPUT
         sub_est = self.create_subscription(JointState, topics.ESTIMATE, self._on_estimate,
                                            qos_in, raw=True)
