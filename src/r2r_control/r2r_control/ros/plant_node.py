@@ -314,13 +314,13 @@ class PlantNode(StackNode):
 
     def _watch_peer(self) -> None:
         """Lockstep: end the run when the controller is gone (see the module doc).  Only
-        the plant's own running time counts: a tick that comes late (this process was
-        stopped or starved) adds at most one tick period."""
+        the plant's own running time counts: a tick that comes more than 1 s late (this
+        process was stopped) adds 1 s."""
         now = time.monotonic()
         last, self._peer_tick = self._peer_tick, now
         if self.state != "running" or last is None:
             return
-        self._command_quiet += min(now - last, 0.5)
+        self._command_quiet += min(now - last, 1.0)    # later: the plant itself stalled
         quiet = self._command_quiet
         p = self.params
         gone = (self._controller_alive == 0 or self.count_publishers(topics.COMMAND) == 0)

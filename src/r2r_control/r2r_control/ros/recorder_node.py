@@ -102,6 +102,7 @@ class RecorderNode(StackNode):
     _INTERRUPTED_MAX = 4.0  # s from SIGINT/SIGTERM to the closed bag, at most (ros2
                             # launch sends SIGTERM 5 s after SIGINT)
     _REPAIR_CHUNK = 250     # samples per repair request
+    _STALL = 1.0            # s: a watch tick this late means the recorder was stopped
 
     def __init__(self, node_name: str = "recorder"):
         super().__init__(node_name)
@@ -381,8 +382,10 @@ class RecorderNode(StackNode):
     def _watch(self) -> None:
         now = time.monotonic()
         last, self._last_tick = self._last_tick, now
-        dt = 0.0 if last is None else min(now - last, 2 * self._WATCH)  # own stall: 1 tick
-        if last is not None and now - last >= 1.0 and self.writer is not None:
+        # a tick later than this is this process's own stall, not running time (a loaded
+        # machine delays ticks by tenths of a second: that still counts)
+        dt = 0.0 if last is None else min(now - last, self._STALL)
+        if last is not None and now - last >= self._STALL and self.writer is not None:
             # this process was stopped or starved: what the old DDS channels bring may be
             # incomplete from now on (see RepairChannel); the new one also hears the
             # plant's latched status

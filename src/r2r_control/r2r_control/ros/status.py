@@ -77,7 +77,8 @@ class StatusFollower:
             return
         gone = self._plant_seen and (self._plant_alive == 0
                                      or self.node.count_publishers(topics.STATUS) == 0)
-        self._gone_for = self._gone_for + min(now - last, 2 * self._WATCH) if gone else 0.0
+        # a tick more than 1 s late is this node's own stall: it adds 1 s
+        self._gone_for = self._gone_for + min(now - last, 1.0) if gone else 0.0
         timeout = float((getattr(self.node, "params", None) or {}).get("loop.peer_timeout",
                                                                         10.0))
         if self._gone_for >= timeout:
