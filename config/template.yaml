@@ -159,7 +159,7 @@
     controller.boundary_layer.rewinder: 0.05
     # Use the disturbance estimates of the observer node (eqs. 60-62 / 70-72); false = plain SMC (eqs. 38-40) without an observer node. Allowed: any.
     controller.use_observer: true
-    # Lockstep: wall-clock time to wait for the estimate of a sample before computing without compensation; real time: estimates older than this are not used. [s] Allowed: (0, 3600] s.
+    # Lockstep: wall-clock time to wait for the estimate of a sample before computing without compensation, once the observer is gone (liveliness lost; a live but silent one after loop.peer_timeout); real time: estimates older than this are not used. [s] Allowed: (0, 3600] s.
     controller.observer_timeout: 0.5
     # ---- observer --------------------------------------------------------------
     # Disturbance observer: 'hgdob' (eqs. 53-56), 'fuzzy' (eqs. 73-79) or 'none' (no compensation). Allowed: one of 'hgdob', 'fuzzy', 'none'. Fixed for a run.

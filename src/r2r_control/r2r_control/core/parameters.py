@@ -377,7 +377,8 @@ CONTROLLER_PARAMS: Tuple[ParamSpec, ...] = (
               "false = plain SMC (eqs. 38-40) without an observer node.", runtime=True),
     _d("controller.observer_timeout", 0.5, "s",
        "Lockstep: wall-clock time to wait for the estimate of a sample before computing "
-       "without compensation; real time: estimates older than this are not used.",
+       "without compensation, once the observer is gone (liveliness lost; a live but silent "
+       "one after loop.peer_timeout); real time: estimates older than this are not used.",
        0.0, 3600.0, positive=True, runtime=True),
 )
 

@@ -7,9 +7,12 @@ measurement they answer.
 
 Lockstep: the torques of sample k are computed from measurement k and estimate k
 (``controller.use_observer: true``).  If the estimate of a sample does not arrive
-within ``controller.observer_timeout`` seconds of wall time (observer dead or silent),
-the controller computes without compensation -- plain SMC, eqs. 38-40 -- says so, and
-resumes compensation as soon as estimates arrive again.  In real time the newest
+within ``controller.observer_timeout`` seconds of wall time and the observer is gone
+(its DDS liveliness lost, or no estimate publisher left), or within ``loop.peer_timeout``
+(an observer that lives but is silent), the controller computes without compensation
+-- plain SMC, eqs. 38-40 -- says so, and resumes compensation as soon as estimates
+arrive again.  A slow observer is waited for: a loaded machine makes the run slower,
+never different.  In real time the newest
 estimate is used if it is at most ``controller.observer_timeout`` older (in sample
 time) than the measurement.
 
@@ -39,6 +42,7 @@ import time
 from typing import Any, Dict, Optional
 
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
@@ -52,7 +56,8 @@ from r2r_control.core.safety import SafetyLimits, check_measurement
 from r2r_control.ros.messages import (BadMessage, Diagnostics, command_bytes,
                                       estimate_from_msg, internals_bytes, measurement_from_msg,
                                       stamp_of)
-from r2r_control.ros.node_runtime import QOS_CONTROL, QOS_PUBLISH, StackNode, run_node
+from r2r_control.ros.node_runtime import (QOS_CONTROL, QOS_DIAGNOSTICS_WATCH, QOS_PUBLISH,
+                                          StackNode, run_node)
 from r2r_control.ros.param_table import ParameterGuard, declare_table
 from r2r_control.ros.status import StatusFollower
 
@@ -89,6 +94,13 @@ class ControllerNode(StackNode):
         qos_in = QOS_CONTROL if self.lockstep else QOS_REALTIME_INPUT
         sub_est = self.create_subscription(JointState, topics.ESTIMATE, self._on_estimate,
                                            qos_in, raw=True)
+        # the observer's sign of life (its diagnostics publisher's DDS liveliness): in
+        # lockstep a slow observer is waited for, only a gone one is given up
+        self._observer_alive: Optional[int] = None
+        self.create_subscription(JointState, topics.DIAGNOSTICS["observer"], lambda _raw: None,
+                                 QOS_DIAGNOSTICS_WATCH, raw=True,
+                                 event_callbacks=SubscriptionEventCallbacks(
+                                     liveliness=self._on_observer_liveliness))
         self.status = StatusFollower(
             self, before_end=lambda: self.diag.publish_if_changed(force=True),
             linger=self.params["loop.linger_timeout"])
@@ -333,11 +345,23 @@ class ControllerNode(StackNode):
         self.diag.set("safe_mode", 1.0)
         self.diag.publish_if_changed()
 
+    def _on_observer_liveliness(self, event) -> None:
+        self._observer_alive = event.alive_count
+
+    def _observer_gone(self) -> bool:
+        return self._observer_alive == 0 or self.count_publishers(topics.ESTIMATE) == 0
+
     def _check_timeout(self) -> None:
+        """Lockstep: compute without compensation when the estimate has not come for
+        ``controller.observer_timeout`` and the observer is gone (liveliness lost, or no
+        estimate publisher), or it has not come for ``loop.peer_timeout`` (an observer
+        that lives but says nothing).  A slow observer on a loaded machine is waited for:
+        the run is slower, never different."""
         if self._pending is None or not self.lockstep:
             return
         waited = time.perf_counter() - self._pending[2]
-        if waited >= self.params["controller.observer_timeout"]:
+        if waited >= self.params["controller.observer_timeout"] and (
+                self._observer_gone() or waited >= self.params["loop.peer_timeout"]):
             if self._compensating:
                 self._compensating = False
                 self.get_logger().warn(
