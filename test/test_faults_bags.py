@@ -176,6 +176,11 @@ def test_long_run_loses_no_message(run):
         np.testing.assert_array_equal(d.stamp_ns, np.arange(N) * PERIOD_NS, err_msg=t)
     meta = metadata_counts(bag)
     assert meta == counted_messages(bag)
-    # /clock every 10 samples (a sample the plant re-sent may repeat its tick)
-    clock = read_bag(bag, [topics.CLOCK])[topics.CLOCK].stamp_ns
-    np.testing.assert_array_equal(np.unique(clock), np.arange(0, N, 10) * PERIOD_NS)
+    # /clock every 10 samples (a sample the plant re-sent may repeat its tick).  /clock is
+    # for tools and is not repaired (README, Topics): on an overloaded machine a few ticks
+    # can be missing (seen: 21 of 3001 with two busy loops and a second test suite on 2
+    # cores), but every tick in the bag is one of the run's, in order
+    clock = np.unique(read_bag(bag, [topics.CLOCK])[topics.CLOCK].stamp_ns)
+    ticks = np.arange(0, N, 10) * PERIOD_NS
+    assert np.all(np.isin(clock, ticks)) and len(clock) > 0.9 * len(ticks), clock
+    print(f"/clock: {len(clock)} of {len(ticks)} ticks in the bag")

@@ -117,6 +117,7 @@ class ExitDeadline:
     def __init__(self) -> None:
         self._cond = threading.Condition()
         self._deadline: Optional[float] = None
+        self._last_words: List[Callable[[], None]] = []
         self._status = 0
         self._why = ""
         self._thread = threading.Thread(target=self._run, name="r2r-exit-deadline",
@@ -133,14 +134,28 @@ class ExitDeadline:
         except (ValueError, OSError):  # pragma: no cover - not the main thread
             self._wake_r = None
 
+    #: s after the deadline: SIGALRM (default action: the kernel ends the process) for a
+    #: process whose native code holds the GIL, so that no Python thread can run
+    _ALARM_AFTER = 2.0
+
     def arm(self, seconds: float, status: int, why: str, replace: bool = False) -> None:
         """Exit ``seconds`` from now unless an earlier deadline is set (``replace``:
         this one instead, also if it is later)."""
         with self._cond:
-            at = time.monotonic() + max(0.0, float(seconds))
+            now = time.monotonic()
+            at = now + max(0.0, float(seconds))
             if self._deadline is None or at < self._deadline or replace:
                 self._deadline, self._status, self._why = at, int(status), why
                 self._cond.notify()
+                try:
+                    signal.setitimer(signal.ITIMER_REAL, at - now + self._ALARM_AFTER)
+                except (ValueError, OSError):  # pragma: no cover - no interval timers here
+                    pass
+
+    def last_words(self, action: Callable[[], None]) -> None:
+        """Run ``action`` (guarded, e.g. the recorder finalising its bag) just before the
+        deadline ends the process."""
+        self._last_words.append(action)
 
     def _run(self) -> None:
         with self._cond:
@@ -152,6 +167,11 @@ class ExitDeadline:
                 if left <= 0:
                     break
                 self._cond.wait(left)
+        for action in self._last_words:
+            try:
+                action()
+            except BaseException as exc:  # noqa: BLE001 - the exit must happen regardless
+                sys.stderr.write(f"[r2r_control] last words failed: {exc!r}\n")
         _exit_now(self._status, self._why)
 
     def _watch_signals(self) -> None:

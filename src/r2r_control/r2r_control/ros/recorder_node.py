@@ -66,7 +66,8 @@ from r2r_control.bagio import BagError, BagWriter
 from r2r_control.core.parameters import ParameterError, node_table
 from r2r_control.core.plant import PlantConfig
 from r2r_control.ros.node_runtime import (QOS_LATCHED, QOS_RECORDER_STATUS,
-                                          QOS_STATUS_WATCH, StackNode, run_node)
+                                          QOS_STATUS_WATCH, StackNode, exit_deadline,
+                                          run_node)
 from r2r_control.ros.param_table import ParameterGuard, declare_table
 from r2r_control.ros.recorder_coverage import Coverage, count, summarize
 from r2r_control.ros.repair_channel import RepairChannel
@@ -174,6 +175,7 @@ class RecorderNode(StackNode):
         self._plant_seen = False
         self._plant_lost = False
         self._watch_timer = self.create_timer(self._WATCH, self._watch, clock=self.steady)
+        exit_deadline().last_words(self._close_at_deadline)
         self.get_logger().info(f"recording {len(topics.RECORDED_TOPICS)} topics to {self.path} "
                                f"({p['recorder.storage']})")
 
@@ -513,10 +515,9 @@ class RecorderNode(StackNode):
         else:
             self.request_shutdown(status, f"bag {self.path} is INCOMPLETE: {info['reason']}")
 
-    def close(self) -> Optional[Dict[str, Any]]:
-        """Finish the bag with its completeness mark (idempotent; None if closed)."""
-        if self.writer is None:
-            return None
+    def _finalise_bag(self) -> Optional[Dict[str, Any]]:
+        """Write the completeness mark and close the bag file (idempotent; None if it is
+        closed already).  Touches no DDS: also safe from the exit deadline's thread."""
         with self._lock:
             writer, self.writer = self.writer, None
         if writer is None:
@@ -534,6 +535,14 @@ class RecorderNode(StackNode):
             writer.close()
         except (OSError, BagError) as exc:
             self.get_logger().error(f"closing the bag failed: {exc}")
+        return info
+
+    def close(self) -> Optional[Dict[str, Any]]:
+        """Finish the bag with its completeness mark, then say so (idempotent; None if
+        closed already)."""
+        info = self._finalise_bag()
+        if info is None:
+            return None
         if self._repair is not None:
             self._repair.close()         # after the bag is safe: it may take a second
         self._phase = "closed"
@@ -545,6 +554,20 @@ class RecorderNode(StackNode):
             f"{self.bad_messages} unreadable messages dropped)"
             + ("" if info["complete"] else f"; INCOMPLETE: {info['reason']}"))
         return info
+
+    def _close_at_deadline(self) -> None:
+        """The process is being ended by its exit deadline (its main thread is stuck):
+        finalise the bag, marked incomplete, if its lock can be had within a second."""
+        if self.writer is None or not self._lock.acquire(timeout=1.0):
+            return
+        try:
+            self._incomplete_reason = (self._incomplete_reason or "the recorder did not "
+                                       "finish in time (exit deadline)")
+            if self._finalise_bag() is not None:
+                sys.stderr.write(f"[recorder] bag {self.path} finalised at the exit "
+                                 "deadline, marked incomplete\n")
+        finally:
+            self._lock.release()
 
     def destroy_node(self) -> None:
         self.close()
