@@ -104,6 +104,7 @@ class RecorderNode(StackNode):
                             # launch sends SIGTERM 5 s after SIGINT)
     _REPAIR_CHUNK = 250     # samples per repair request
     _STALL = 1.0            # s: a watch tick this late means the recorder was stopped
+    _FRESH_LOOK = 1.5       # s a fresh participant gets to discover a live plant
 
     def __init__(self, node_name: str = "recorder"):
         super().__init__(node_name)
@@ -437,6 +438,19 @@ class RecorderNode(StackNode):
             self._plant_seen = True
             return
         if self._plant_seen and self._meas_quiet >= self.params["recorder.producer_timeout"]:
+            # before giving the plant up, ask a fresh participant: after a SIGKILL of some
+            # other process of the domain Fast DDS can stop delivering one producer's data
+            # (liveliness included) to this participant while the producer runs on
+            channel = self._open_repair_channel()
+            if channel.age() < self._FRESH_LOOK:
+                return
+            if channel.sees_publisher(topics.STATUS) and not channel.listening:
+                self.get_logger().warn(
+                    "the plant looks gone from here but a fresh participant sees it: "
+                    "listening to the signal topics through that one from now on")
+                channel.listen(lambda t: self._callback(t, topics.JOINT_STATE), QOS_RECORD)
+                self._meas_quiet = 0.0
+                return
             self._incomplete_reason = (
                 f"the plant left without a final status (no measurement for "
                 f"{self._meas_quiet:.1f} s and its /r2r/status liveliness lost)")

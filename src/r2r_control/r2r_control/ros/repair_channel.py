@@ -67,6 +67,8 @@ class RepairChannel:
                                           raw=True)
         self._pub = self.node.create_publisher(String, topics.REPAIR_REQUEST,
                                                QOS_REPAIR_CONTROL)
+        self._created = time.monotonic()
+        self.listening = False
         self._executor = SingleThreadedExecutor(context=self.context)
         self._executor.add_node(self.node)
         self._stop = threading.Event()
@@ -91,6 +93,25 @@ class RepairChannel:
             return False
         return all(sub.get_publisher_count() >= node.count_publishers(topics.repair_topic(t))
                    for sub, t in zip(self._subs, topics.SIGNAL_TOPICS))
+
+    def age(self) -> float:
+        """Seconds since the channel was created."""
+        return time.monotonic() - self._created
+
+    def sees_publisher(self, topic: str) -> bool:
+        """This fresh participant has discovered a publisher of ``topic`` (a process that
+        died is never discovered anew: its announcements stopped)."""
+        return self.node.count_publishers(topic) > 0
+
+    def listen(self, on_sample: Callable[[str], Callable[[bytes], None]], qos) -> None:
+        """Subscribe to every signal topic through this participant too (the recorder's
+        own channel from a producer is dead; the recorder drops what comes twice)."""
+        if self.listening:
+            return
+        self.listening = True
+        self._subs += [self.node.create_subscription(JointState, t, on_sample(t), qos,
+                                                     raw=True)
+                       for t in topics.SIGNAL_TOPICS]
 
     def request(self, topic: str, text: str) -> None:
         """Send a repair request (JSON text) for ``topic`` as soon as the channel is up."""
