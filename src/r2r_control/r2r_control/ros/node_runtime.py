@@ -152,6 +152,16 @@ class ExitDeadline:
                 except (ValueError, OSError):  # pragma: no cover - no interval timers here
                     pass
 
+    def disarm(self) -> None:
+        """No deadline any more (the node's teardown is done)."""
+        with self._cond:
+            self._deadline = None
+            self._cond.notify()
+            try:
+                signal.setitimer(signal.ITIMER_REAL, 0)
+            except (ValueError, OSError):  # pragma: no cover
+                pass
+
     def last_words(self, action: Callable[[], None]) -> None:
         """Run ``action`` (guarded, e.g. the recorder finalising its bag) just before the
         deadline ends the process."""
@@ -728,6 +738,9 @@ def run_node(node_class: Callable[..., Node], args: Optional[Sequence[str]] = No
             except Exception:  # pragma: no cover
                 pass
         rclpy.try_shutdown()
+        # the teardown is over: what is left is the interpreter's own exit, which the
+        # deadline must not cut (SIGALRM would end a slow but healthy exit with -14)
+        exit_deadline().disarm()
     return status
 
 

@@ -104,7 +104,7 @@ class RecorderNode(StackNode):
                             # launch sends SIGTERM 5 s after SIGINT)
     _REPAIR_CHUNK = 250     # samples per repair request
     _STALL = 1.0            # s: a watch tick this late means the recorder was stopped
-    _FRESH_LOOK = 1.5       # s a fresh participant gets to discover a live plant
+    _FRESH_LOOK = 3.0       # s a fresh participant gets to discover a live plant
 
     def __init__(self, node_name: str = "recorder"):
         super().__init__(node_name)
@@ -437,6 +437,8 @@ class RecorderNode(StackNode):
         if not self._plant_lost and self.count_publishers(topics.STATUS) > 0:
             self._plant_seen = True
             return
+        if self._plant_seen:
+            self._open_repair_channel()   # starts looking as soon as the plant seems gone
         if self._plant_seen and self._meas_quiet >= self.params["recorder.producer_timeout"]:
             # before giving the plant up, ask a fresh participant: after a SIGKILL of some
             # other process of the domain Fast DDS can stop delivering one producer's data
