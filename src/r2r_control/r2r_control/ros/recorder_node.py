@@ -151,7 +151,6 @@ class RecorderNode(StackNode):
         self._end_status: Optional[Dict[str, Any]] = None
         self._end_wall = 0.0
         self._phase = "recording"   # -> repairing -> draining -> closed
-        self._phase_wall = 0.0
         self._silent: set = set()      # topics whose producer did not answer a repair
         self._interrupted_wall: Optional[float] = None
         self._incomplete_reason = ""
@@ -459,7 +458,7 @@ class RecorderNode(StackNode):
             self._finish(3)
 
     def _start_final_repair(self, now: float) -> None:
-        self._phase, self._phase_wall = "repairing", now
+        self._phase = "repairing"
         self._repair_idle = 0.0
         missing = self._missing_at_end()
         if missing:
@@ -486,7 +485,7 @@ class RecorderNode(StackNode):
                 "giving up the repair: nothing came for "
                 f"{self.params['recorder.repair_timeout']:g} s (recorder.repair_timeout); "
                 "still missing " + summarize([(t, count(r)) for t, r in missing.items()]))
-        self._phase, self._phase_wall = "draining", now
+        self._phase = "draining"
         self._publish_recorder_status("complete")
 
     def _watch_draining(self, now: float) -> None:
