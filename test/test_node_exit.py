@@ -8,7 +8,10 @@ Real processes (``test/helpers/hanging_node.py``, ``test/helpers/dummy_node.py``
   handed to it in order) still exits after SIGTERM, within the hard deadline (8 s),
   with status 1 (not an orderly stop);
 * a healthy node stops in order on SIGINT and on SIGTERM: exit 0 within a second or
-  two, the log says so, and there is no FATAL line and no traceback.
+  two, the log says so, and there is no FATAL line and no traceback;
+* so does a node whose 1 kHz timer is always due (every tick takes 1.5 ms: the
+  EventsExecutor's spin timeout then never ends a slice; seen as an 8 s hard-deadline
+  exit of a plant on a loaded CI machine).
 """
 
 import os
@@ -78,9 +81,12 @@ def test_stuck_callback_still_exits_on_sigterm(ros_env):
     assert "no orderly exit" in out, out
 
 
+@pytest.mark.parametrize("extra", [[], ["--overdue-tick", "0.0015"],
+                                   ["--overdue-tick", "0.0015", "--executor", "single"]],
+                         ids=["idle", "overdue-timer", "overdue-timer-single"])
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_healthy_node_stops_in_order(ros_env, sig):
-    proc = _start(DUMMY, [], ros_env)
+def test_healthy_node_stops_in_order(ros_env, sig, extra):
+    proc = _start(DUMMY, extra, ros_env)
     _wait_for_line(proc, "READY")
     time.sleep(0.3)
     proc.send_signal(sig)

@@ -7,7 +7,9 @@ JointState at 100 Hz on ``dummy_out`` and echoes ``dummy_in``.  ``--exit-after N
 calls ``request_shutdown(status)`` after N timer ticks (``--status S``, default 0).
 ``--crash`` raises RuntimeError in the first timer tick.  ``--busy S`` makes the
 first tick a pure-Python loop of S seconds between the lines BUSY and BUSY DONE (a
-callback a signal must not cut short).
+callback a signal must not cut short).  ``--overdue-tick S`` adds a 1 kHz timer whose
+every tick takes S seconds (S > 1 ms: the timer is always due, as the plant's tick on a
+loaded machine).
 """
 
 import argparse
@@ -27,7 +29,7 @@ from r2r_control.ros.param_table import ParameterGuard, declare_table  # noqa: E
 
 
 class DummyNode(StackNode):
-    def __init__(self, exit_after=0, status=0, crash=False, busy=0.0):
+    def __init__(self, exit_after=0, status=0, crash=False, busy=0.0, overdue_tick=0.0):
         super().__init__("controller")
         self.params = declare_table(self, node_table("controller"))  # before publishers
         self.guard = ParameterGuard(self, node_table("controller"), lambda c: None)
@@ -36,6 +38,14 @@ class DummyNode(StackNode):
         self.ticks = 0
         self.exit_after, self.status, self.crash, self.busy = exit_after, status, crash, busy
         self.timer = self.create_timer(0.01, self._tick)
+        self.overdue_tick = overdue_tick
+        if overdue_tick:
+            self.fast_timer = self.create_timer(0.001, self._overdue_tick)
+
+    def _overdue_tick(self):
+        end = time.perf_counter() + self.overdue_tick
+        while time.perf_counter() < end:
+            pass
 
     def _echo(self, msg):
         self.pub.publish(msg)
@@ -70,10 +80,12 @@ def main(argv=None):
     ap.add_argument("--status", type=int, default=0)
     ap.add_argument("--crash", action="store_true")
     ap.add_argument("--busy", type=float, default=0.0)
+    ap.add_argument("--overdue-tick", type=float, default=0.0)
     opts = ap.parse_args(argv)
     return run_node(DummyNode, [sys.argv[0]] + ros_args, executor=opts.executor,
                     node_kwargs=dict(exit_after=opts.exit_after, status=opts.status,
-                                     crash=opts.crash, busy=opts.busy))
+                                     crash=opts.crash, busy=opts.busy,
+                                     overdue_tick=opts.overdue_tick))
 
 
 if __name__ == "__main__":

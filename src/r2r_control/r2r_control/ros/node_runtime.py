@@ -72,6 +72,8 @@ EVENTS_EXECUTOR_AVAILABLE = _EventsExecutor is not None
 #: s: run_node spins in slices this long and looks at the signals noted in between (a
 #: Python signal handler runs only when the main thread is back in Python).
 _SPIN_SLICE = 0.1
+#: s between two checks of :class:`_SliceWake` for a signal to hand to the node
+_WAKE_POLL = 0.05
 _DEFAULT_TEARDOWN = 3.0   # s, when the node has no loop.teardown_timeout
 _HARD_DEADLINE = 8.0      # s after the first signal when nothing else bounds the exit
 
@@ -639,6 +641,36 @@ def _deliver_signals(node, fut: Future, handled: int) -> int:
     return handled
 
 
+class _SliceWake:
+    """The future of one spin slice of :func:`run_node`: done when the run's future is,
+    or when a signal was noted that the main loop has not handed to the node yet (a
+    steady timer of the node checks every ``_WAKE_POLL`` s; the timers of an executor
+    still run when its timeout does not)."""
+
+    def __init__(self, node: Node, run_future: Future) -> None:
+        from rclpy.clock import Clock, ClockType
+        self._run_future = run_future
+        self._slice = Future()
+        self._handled = 0
+        run_future.add_done_callback(lambda _f: self._end_slice())
+        node.create_timer(_WAKE_POLL, self._poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def next_slice(self, handled: int) -> Future:
+        """A fresh future for the next slice (``handled``: signals delivered so far)."""
+        self._handled = handled
+        if self._slice.done():
+            self._slice = Future()
+        return self._slice
+
+    def _poll(self) -> None:
+        if self._run_future.done() or len(_signals_received) > self._handled:
+            self._end_slice()
+
+    def _end_slice(self) -> None:
+        if not self._slice.done():
+            self._slice.set_result(None)
+
+
 def run_node(node_class: Callable[..., Node], args: Optional[Sequence[str]] = None, *,
              executor: ExecutorChoice = "events",
              node_kwargs: Optional[Mapping[str, Any]] = None) -> int:
@@ -687,10 +719,14 @@ def run_node(node_class: Callable[..., Node], args: Optional[Sequence[str]] = No
             fut = Future()  # a plain Node: spin until the context shuts down
         # Spin in finite slices on purpose: rclpy 7.1.6's EventsExecutor busy-loops at
         # 100 % CPU without running any callback (and ignores SIGINT/SIGTERM) in spin()
-        # and in spin_until_future_complete(fut) without a timeout.
+        # and in spin_until_future_complete(fut) without a timeout.  Its timeout does not
+        # bound a slice either while a timer is always due (a 1 kHz tick that takes more
+        # than 1 ms on a loaded machine): a slice ends when its own future is done, which
+        # the run's end or a noted signal brings about (see _SliceWake).
+        wake = _SliceWake(node, fut)
         handled = 0
         while not fut.done() and node.context.ok():
-            ex.spin_until_future_complete(fut, timeout_sec=_SPIN_SLICE)
+            ex.spin_until_future_complete(wake.next_slice(handled), timeout_sec=_SPIN_SLICE)
             if len(_signals_received) > handled:
                 handled = _deliver_signals(node, fut, handled)
         if requested and fut.done():
