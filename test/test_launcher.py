@@ -94,6 +94,28 @@ def test_run_stack_default_timeout_uses_the_rate(fake_nodes, tmp_path):
     assert res.timeout == 7.0
 
 
+def test_bag_name_too_long_refused_before_anything_starts(fake_nodes, tmp_path, capsys):
+    """Issue 11: a bag basename over 255 bytes crashed the launcher with an OSError."""
+    longest = "b" * (255 - len("_0.mcap"))
+    launcher.check_bag_name(str(tmp_path / longest))             # fits exactly
+    bag = str(tmp_path / (longest + "x"))
+    with pytest.raises(ValueError, match="NAME_MAX"):
+        launcher.check_bag_name(bag)
+    assert launcher.main(["--params-file", str(S.SCENARIO), "--bag", bag]) == 2
+    assert "NAME_MAX" in capsys.readouterr().err
+    assert fake_nodes.started == [] and not os.path.exists(bag)
+
+
+def test_two_bags_of_one_basename_keep_their_own_logs(fake_nodes, tmp_path, monkeypatch):
+    """Issue 11: logs went to log/runs/<basename>, so bags a/run and b/run overwrote each
+    other's logs."""
+    monkeypatch.chdir(tmp_path)
+    dirs = [launcher.run_stack([str(S.SCENARIO)], str(tmp_path / sub / "run"),
+                               log=lambda *a: None).log_dir for sub in ("a", "b", "c")]
+    assert dirs == [os.path.join("log", "runs", n) for n in ("run", "run.2", "run.3")], dirs
+    assert all(os.path.isdir(d) for d in dirs)
+
+
 def test_help_documents_the_timeout_and_exit_codes():
     out = subprocess.run([sys.executable, "-m", "r2r_control.launcher", "--help"],
                          capture_output=True, text=True, timeout=60).stdout

@@ -350,6 +350,35 @@ def run_stack(param_files: Sequence[str], bag_path: Optional[str] = None, *,
         latch.restore()
 
 
+#: Longest file name (bytes) of the common Linux filesystems (NAME_MAX); the bag's MCAP
+#: file is ``<basename>_0.mcap``.
+_NAME_MAX = 255
+
+
+def check_bag_name(bag_path: str) -> None:
+    """ValueError for a bag whose files could not be created: a folder name too long
+    for the filesystem (it crashed the launcher with an OSError after the start)."""
+    base = os.path.basename(os.path.normpath(bag_path))
+    longest = len(f"{base}_0.mcap".encode())
+    if not base or base in (".", ".."):
+        raise ValueError(f"--bag {bag_path!r}: no folder name for the bag")
+    if longest > _NAME_MAX:
+        raise ValueError(f"--bag: the bag name is {len(base.encode())} bytes; its file "
+                         f"'<name>_0.mcap' must fit in {_NAME_MAX} bytes (NAME_MAX): use at "
+                         f"most {_NAME_MAX - len('_0.mcap')}")
+
+
+def fresh_log_dir(name: str, root: str = os.path.join("log", "runs")) -> str:
+    """``root/name``, or ``root/name.2``, ``.3``, ... when that exists: two bags of one
+    basename in different folders no longer write into each other's logs."""
+    path = os.path.join(root, name)
+    n = 1
+    while os.path.exists(path):
+        n += 1
+        path = os.path.join(root, f"{name}.{n}")
+    return path
+
+
 def _run_stack(latch, param_files, bag_path, overrides, mode, timeout, log_dir, env, record,
                log) -> StackResult:
     flat = P.load_parameter_files(list(param_files)) if param_files else P.validate(P.defaults())
@@ -368,8 +397,9 @@ def _run_stack(latch, param_files, bag_path, overrides, mode, timeout, log_dir, 
             bag_path = default_bag_path()
         if os.path.exists(bag_path):
             raise FileExistsError(f"bag {bag_path} exists already; choose another path")
-    log_dir = log_dir or os.path.join("log", "runs",
-                                      os.path.basename(bag_path or f"run_{os.getpid()}"))
+        check_bag_name(bag_path)
+    log_dir = log_dir or fresh_log_dir(os.path.basename(
+        os.path.normpath(bag_path)) if bag_path else f"run_{os.getpid()}")
     os.makedirs(log_dir, exist_ok=True)
 
     procs: Dict[str, subprocess.Popen] = {}
