@@ -131,6 +131,15 @@ class TestControllerAlone:
         assert _get(ros, controller.client, [name])[name] == before
         assert controller.proc.poll() is None, S.log_tail(controller.log)
 
+    def test_undeclared_set_names_the_parameter(self, ros, controller):
+        """Issue 11: rclpy 7.1.6 said "Invalid access to undeclared parameter(s): []"."""
+        (result,) = _set(ros, controller.client, Parameter("controller.k_T9", value=1.0))
+        print(f"[params] set controller.k_T9: reason={result.reason!r}")
+        assert not result.successful
+        assert "'controller.k_T9' is not a parameter of this node" in result.reason, result.reason
+        assert "did you mean 'controller.k_T" in result.reason, result.reason
+        assert controller.proc.poll() is None, S.log_tail(controller.log)
+
     def test_integer_set_for_double_accepted(self, ros, controller):
         (result,) = _set(ros, controller.client, Parameter("controller.k_T2", value=120))
         assert result.successful, result.reason

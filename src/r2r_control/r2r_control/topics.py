@@ -30,6 +30,7 @@ from __future__ import annotations
 from .core.controller import INTERNAL_LABELS
 from .core.observers import ESTIMATE_LABELS
 from .core.plant import Truth
+from .core.stamp_window import LABELS as STAMP_LABELS
 
 MEASUREMENT = "/r2r/measurement"
 COMMAND = "/r2r/command"
@@ -83,10 +84,11 @@ SIGNAL_TOPICS = {
 #: published when a counter changes and at the end of the run).
 DIAGNOSTIC_LABELS = {
     "plant": ("bad_commands", "ignored_commands", "resends", "late_commands", "stale_steps",
-              "dropped_samples", "web_broken"),
-    "observer": ("bad_measurements", "bad_internals"),
+              "dropped_samples", "web_broken") + STAMP_LABELS,
+    "observer": ("bad_measurements", "bad_internals") + STAMP_LABELS,
     "controller": ("bad_measurements", "bad_estimates", "fallback_steps", "stale_events",
-                   "nonfinite_outputs", "safe_mode", "stall_events", "resume_events"),
+                   "nonfinite_outputs", "safe_mode", "stall_events", "resume_events")
+                  + STAMP_LABELS,
 }
 
 #: Every topic a run records, with its type.
@@ -97,6 +99,18 @@ RECORDED_TOPICS = {
     CLOCK: CLOCK_TYPE,
     PARAMETER_EVENTS: PARAMETER_EVENT_TYPE,
 }
+
+#: The stack's type of each of its topics (repair topics: see :func:`topic_type`).
+TOPIC_TYPES = {**RECORDED_TOPICS, RUN_PARAMETERS: STRING, RECORDER_STATUS: STRING,
+               REPAIR_REQUEST: STRING, REPAIR_DONE: STRING}
+
+
+def topic_type(topic: str):
+    """The stack's message type of ``topic``, or None for a topic not of the stack."""
+    if topic.endswith("/repair") and topic[:-len("/repair")] in SIGNAL_TOPICS:
+        return JOINT_STATE
+    return TOPIC_TYPES.get(topic)
+
 
 #: Topics published with the latched QoS (reliable, transient_local, depth 1).
 LATCHED_TOPICS = (STATUS, RUN_PARAMETERS)

@@ -231,6 +231,12 @@ LOOP_PARAMS: Tuple[ParamSpec, ...] = (
        "lockstep plant then ends the run without its controller (state 'ended', exit 3), "
        "the observer and controller end without their plant (exit 3).", 0.5, 3600.0,
        runtime=True),
+    _d("loop.stamp_window", 1.0, "s",
+       "Plausible sample stamps (docs/stamp_window.md): a node refuses, counts and ignores "
+       "a stamp more than this far behind the newest sample it took, or (real time) further "
+       "ahead of it than the wall time since it came plus this; in lockstep a stamp may be "
+       "one period ahead. Off-grid stamps and stamps after loop.duration are always refused.",
+       0.001, 3600.0, positive=True),
     ParamSpec("loop.history_depth", INTEGER, 60000, "",
               "Samples each producer keeps of every signal topic it publishes, to answer the "
               "recorder's repair requests for samples DDS did not deliver (60 s at 1 kHz).",

@@ -53,6 +53,7 @@ from r2r_control.core.observers import ZERO_ESTIMATE
 from r2r_control.core.parameters import node_table
 from r2r_control.core.signals import PiecewiseLinear
 from r2r_control.core.safety import SafetyLimits, check_measurement
+from r2r_control.core.stamp_window import StampWindow
 from r2r_control.ros.messages import (BadMessage, Diagnostics, command_bytes,
                                       estimate_from_msg, internals_bytes, measurement_from_msg,
                                       stamp_of)
@@ -110,6 +111,7 @@ class ControllerNode(StackNode):
             JointState, topics.MEASUREMENT, self._on_measurement, qos_in, raw=True))
 
         self.limits = SafetyLimits.from_flat(self.params)
+        self.window = StampWindow.from_flat(self.params)   # plausible measurement stamps
         self.diag = Diagnostics(self, "controller")
         self._stale = False
         self._ramp_wall: Optional[float] = None     # wall time of the last stale ramp step
@@ -186,16 +188,28 @@ class ControllerNode(StackNode):
 
     # -- inputs ---------------------------------------------------------------------------
     def _on_measurement(self, msg: bytes) -> None:
+        now = time.perf_counter()
         try:
             stamp, m = measurement_from_msg(msg)
             reason = check_measurement(m, self.limits)
             if reason:
                 raise BadMessage(reason)
         except BadMessage as exc:
+            stamp = stamp_of(msg)
+            refused = self.window.check(stamp, now)
+            if refused:                      # no sample of this run: not even answered
+                self._refuse(refused[0], "measurement", refused[1])
+                return
             self._refuse("bad_measurements", "measurement", exc)
-            self._hold(stamp_of(msg))
+            self._hold(stamp)
             return
-        self._last_meas_wall = time.perf_counter()
+        refused = self.window.admit(stamp, now)
+        if refused:
+            self._refuse(refused[0], "measurement", refused[1])
+            return
+        if self._last_stamp is not None and stamp < self._last_stamp:
+            return                           # an old sample arriving late: changes nothing
+        self._last_meas_wall = now
         if self._stale:
             self._stale = False
             if self.smc.safety is not None and self.smc.safety.reason == "measurements stale":
@@ -208,9 +222,7 @@ class ControllerNode(StackNode):
             self.pub_cmd.publish(cmd)
             self.pub_int.publish(internals)
             return
-        if self._last_stamp is not None and stamp < self._last_stamp:
-            return
-        self._pending = (stamp, m, time.perf_counter())
+        self._pending = (stamp, m, now)
         self._try_compute()
 
     def _on_estimate(self, msg: bytes) -> None:
@@ -218,6 +230,10 @@ class ControllerNode(StackNode):
             stamp, est = estimate_from_msg(msg)
         except BadMessage as exc:
             self._refuse("bad_estimates", "disturbance estimate", exc)
+            return
+        refused = self.window.check(stamp, time.perf_counter())   # (of the measurements)
+        if refused:
+            self._refuse(refused[0], "disturbance estimate", refused[1])
             return
         self._estimates[stamp] = est
         if self._latest_estimate is None or stamp >= self._latest_estimate[0]:

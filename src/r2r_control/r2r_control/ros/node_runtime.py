@@ -413,6 +413,35 @@ class StackNode(Node):
     #: What :func:`run_node` applied for ``loop.realtime_priority`` (``""``: nothing asked).
     scheduling = ""
 
+    def _check_undeclared_parameters(self, parameter_list) -> None:
+        """rclpy 7.1.6 names no parameter when refusing an undeclared one (``ros2 param
+        set /controller nope 1`` answered "Invalid access to undeclared parameter(s):
+        []": its generator is used up by ``any()``); this names each, with the nearest
+        parameter of the node."""
+        import difflib
+        from rclpy.exceptions import ParameterNotDeclaredException
+        if not self._allow_undeclared_parameters:
+            declared = list(self._parameters)
+            unknown = []
+            for name in (getattr(p, "name", None) for p in parameter_list):
+                if name is not None and name not in self._parameters:
+                    hint = difflib.get_close_matches(name, declared, n=1)
+                    unknown.append(f"{name!r} is not a parameter of this node"
+                                   + (f" (did you mean {hint[0]!r}?)" if hint else ""))
+            if unknown:
+                raise ParameterNotDeclaredException("; ".join(unknown))
+        super()._check_undeclared_parameters(parameter_list)
+
+    def count_publishers(self, topic_name: str) -> int:
+        """Publishers of ``topic_name`` with the stack's type for it (rclpy counts every
+        publisher of the name: a std_msgs/String one on /r2r/command, which cannot even
+        match, counted as a second controller and kept the plant from starting)."""
+        expected = topics.topic_type(self.resolve_topic_name(topic_name))
+        if expected is None:
+            return super().count_publishers(topic_name)
+        return sum(1 for info in self.get_publishers_info_by_topic(topic_name)
+                   if info.topic_type == expected)
+
     def create_signal_publisher(self, msg_type, topic: str, qos: QoSProfile
                                 ) -> HistoryPublisher:
         """A :class:`HistoryPublisher` of ``topic``; the node then answers the
@@ -739,6 +768,16 @@ def run_node(node_class: Callable[..., Node], args: Optional[Sequence[str]] = No
         status = 2 if starting else 1
     except SystemExit as exc:  # e.g. exit_on_bad_parameters inside the constructor
         status = exc.code if isinstance(exc.code, int) else 1
+    except _rclpy.RCLError as exc:
+        if not starting:
+            (node.get_logger() if node is not None else log).fatal(
+                "unhandled exception:\n" + traceback.format_exc())
+            status = 1
+        else:
+            # rcl cannot make the node as configured, e.g. ROS_SECURITY_ENABLE with a Fast
+            # DDS built without DDS Security (the pinned wheels: README, "Untrusted input")
+            log.fatal("cannot create the node: " + " ".join(str(exc).split()))
+            status = 2
     except BaseException:  # noqa: BLE001 - any other error of a node is a crash: say so
         # (signals no longer shut the context down under a callback: no error of a
         # "clean stop" is left to forgive here)

@@ -17,6 +17,7 @@ Run: ``ros2 run r2r_control observer --ros-args --params-file config/paper_hgdob
 from __future__ import annotations
 
 import sys
+import time
 from typing import Any, Dict, Optional
 
 from sensor_msgs.msg import JointState
@@ -26,6 +27,7 @@ from r2r_control import topics
 from r2r_control.core.observers import FuzzyObserver, HighGainObserver, make_observer
 from r2r_control.core.parameters import node_table
 from r2r_control.core.safety import SafetyLimits, check_measurement
+from r2r_control.core.stamp_window import StampWindow
 from r2r_control.ros.messages import (BadMessage, Diagnostics, estimate_bytes,
                                       measurement_from_msg, surfaces_from_internals,
                                       stamp_of)
@@ -64,6 +66,7 @@ class ObserverNode(StackNode):
             JointState, topics.MEASUREMENT, self._on_measurement, QOS_CONTROL, raw=True))
 
         self.limits = SafetyLimits.from_flat(self.params)
+        self.window = StampWindow.from_flat(self.params)   # plausible measurement stamps
         self.diag = Diagnostics(self, "observer")
         self._last_est = None
         self._pending = None          # (stamp, Measurement) waiting for its surfaces
@@ -95,19 +98,28 @@ class ObserverNode(StackNode):
                                "keeping the last good state", throttle_duration_sec=1.0)
 
     def _on_measurement(self, msg: bytes) -> None:
+        now = time.perf_counter()
         try:
             stamp, m = measurement_from_msg(msg)
             reason = check_measurement(m, self.limits)
             if reason:
                 raise BadMessage(reason)
         except BadMessage as exc:
+            stamp = stamp_of(msg)
+            refused = self.window.check(stamp, now)
+            if refused:                      # no sample of this run: not even answered
+                self._refuse(refused[0], "measurement", refused[1])
+                return
             self._refuse("bad_measurements", "measurement", exc)
             # keep the state; answer the sample with the last good estimate (held) so a
             # lockstep loop goes on
-            stamp = stamp_of(msg)
-            if self._last_est is not None and stamp is not None and (
+            if self._last_est is not None and (
                     self._last_stamp is None or stamp > self._last_stamp):
                 self.pub_est.publish(estimate_bytes(stamp, self._last_est))
+            return
+        refused = self.window.admit(stamp, now)
+        if refused:
+            self._refuse(refused[0], "measurement", refused[1])
             return
         if stamp == self._last_stamp and self._last_msg is not None:
             self.pub_est.publish(self._last_msg)   # re-sent sample: same answer
@@ -122,6 +134,10 @@ class ObserverNode(StackNode):
             stamp, surfaces = surfaces_from_internals(msg, self.lim_u, self.lim_r)
         except BadMessage as exc:
             self._refuse("bad_internals", "controller internals", exc)
+            return
+        refused = self.window.check(stamp, time.perf_counter())   # (of the measurements)
+        if refused:
+            self._refuse(refused[0], "controller internals", refused[1])
             return
         self._surfaces[stamp] = surfaces
         self._latest_surfaces = surfaces

@@ -46,6 +46,7 @@ from r2r_control import topics
 from r2r_control.core.parameters import node_table
 from r2r_control.core.plant import Plant, PlantConfig
 from r2r_control.core.signals import Sinusoid
+from r2r_control.core.stamp_window import command_refusal
 from r2r_control.ros.messages import (BadMessage, Diagnostics, command_from_msg,
                                       measurement_bytes, truth_bytes)
 from r2r_control.ros.node_runtime import (QOS_CONTROL, QOS_DIAGNOSTICS_WATCH, QOS_PUBLISH,
@@ -77,6 +78,7 @@ class PlantNode(StackNode):
         self.mode = p["loop.mode"]
         self.n_steps = int(round(p["loop.duration"] * p["loop.rate_hz"]))
         self.period = self.plant.config.period
+        self._period_ns = self.plant.config.period_ns
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
 
         self.pub_meas = self.create_signal_publisher(JointState, topics.MEASUREMENT,
@@ -256,6 +258,15 @@ class PlantNode(StackNode):
                                    "last good torques", throttle_duration_sec=1.0)
             return
         if self.state != "running":
+            return
+        refused = command_refusal(stamp, self.plant.t_ns, self._period_ns,
+                                  self.n_steps * self._period_ns, self.params["loop.stamp_window"])
+        if refused:
+            label, why = refused
+            self.diag.bump(label)
+            self.diag.publish_if_changed()
+            self.get_logger().warn(f"refused command #{int(self.diag.counters[label])} "
+                                   f"({label}): {why}; not applied", throttle_duration_sec=1.0)
             return
         now = time.perf_counter()
         if self.mode == "realtime":

@@ -34,7 +34,16 @@ The metadata ``custom_data`` says what the bag holds: ``r2r.complete`` (``true``
 ``false``), ``r2r.incomplete_reason``, ``r2r.missing`` (JSON, topic -> samples
 missing), ``r2r.absent`` (JSON, topic -> samples its producer says it never published),
 ``r2r.expected_topics`` (JSON list of the signal topics the bag must hold every sample
-of) and ``r2r.end_status`` (JSON, the plant's final status).  Exit status 0 for a
+of), ``r2r.end_status`` (JSON, the plant's final status) and ``r2r.refused_stamps``
+(signal messages refused because their stamp is no sample time of this run: off the
+grid of ``loop.rate_hz``, or after ``loop.duration``; ``core/stamp_window.py``) and
+``r2r.conflicts`` (JSON, topic -> samples that came a second time with other bytes: a
+producer's re-sends are byte-identical, so that is another publisher; the bag is then
+incomplete, as it may hold the foreign message of such a sample; ``/r2r/command`` only
+in lockstep, as in real time the stale ramp-down repeats the controller's last stamp).
+Live signal samples stamped far ahead of or behind the measurements (the stamp window
+with a wall-clock lead, ``loop.stamp_window``) are refused too; a refused sample of the
+run is missing and fetched from its producer's history like any other.  Exit status 0 for a
 complete bag (or after an interrupt), 3 for an incomplete one.
 
 Run: ``ros2 run r2r_control recorder --ros-args --params-file config/paper_scenario.yaml
@@ -50,6 +59,8 @@ import struct
 import sys
 import threading
 import time
+import zlib
+from array import array
 from typing import Any, Dict, List, Optional
 
 from rclpy.clock import Clock, ClockType
@@ -65,6 +76,7 @@ from r2r_control import topics
 from r2r_control.bagio import BagError, BagWriter
 from r2r_control.core.parameters import ParameterError, node_table
 from r2r_control.core.plant import PlantConfig
+from r2r_control.core.stamp_window import StampWindow
 from r2r_control.ros.node_runtime import (QOS_LATCHED, QOS_RECORDER_STATUS,
                                           QOS_STATUS_WATCH, StackNode, exit_deadline,
                                           run_node)
@@ -97,6 +109,7 @@ class RecorderNode(StackNode):
     realtime_priority_offset = 1  # one below the loop nodes (see run_node)
 
     _WATCH = 0.1          # s, period of the watch timer
+    _DEAD_LAG = 1.0       # s of sample time: see _listen_if_a_stream_died
     _REPAIR_EVERY = 1.0   # s of recorder time between two repair passes during the run
     _REPAIR_LAG = 1.0     # s of sample time a gap must lie behind the newest sample
     _QUIET = 0.2          # s without a signal message before the final repair
@@ -128,9 +141,19 @@ class RecorderNode(StackNode):
         self.repaired = 0
         self.bad_messages = 0
         self.period_ns = PlantConfig.from_flat(p).period_ns
-        capacity = int(round(p["loop.duration"] * p["loop.rate_hz"])) + 2
-        self.coverage = {t: Coverage(self.period_ns, capacity) for t in topics.SIGNAL_TOPICS}
-        self._off_grid: Dict[str, set] = {t: set() for t in topics.SIGNAL_TOPICS}
+        n_steps = int(round(p["loop.duration"] * p["loop.rate_hz"]))
+        self._last_stamp_ns = n_steps * self.period_ns      # the run's last sample
+        self.coverage = {t: Coverage(self.period_ns, n_steps + 1) for t in topics.SIGNAL_TOPICS}
+        self.refused_stamps = 0          # signal samples stamped outside this run's samples
+        self._dead_passes = 0            # watch passes in a row with a topic far behind
+        self.window = StampWindow(self.period_ns, n_steps, False, p["loop.stamp_window"])
+        # CRC-32 of each recorded sample: a second message for a sample with other bytes
+        # (a producer's re-sends are byte-identical) is another publisher's.  /r2r/command
+        # only in lockstep: in real time the stale ramp-down repeats the last stamp
+        lockstep = p["loop.mode"] == "lockstep"
+        self._crc = {t: array("I", bytes(4 * (n_steps + 1))) for t in topics.SIGNAL_TOPICS
+                     if t != topics.COMMAND or lockstep}
+        self.conflicts: Dict[str, int] = {t: 0 for t in self._crc}
         self._latest_sample_ns = 0
         self._last_signal_wall = time.monotonic()
         self._meas_quiet = 0.0            # s of own running time without a measurement
@@ -222,7 +245,7 @@ class RecorderNode(StackNode):
         is_status = topic == topics.STATUS
         is_measurement = topic == topics.MEASUREMENT
         coverage = self.coverage.get(topic)
-        off_grid = self._off_grid.get(topic)
+        crcs = self._crc.get(topic)
 
         def on_message(raw: bytes) -> None:
             # the main executor and the repair channel's thread both come here: one lock
@@ -241,9 +264,21 @@ class RecorderNode(StackNode):
                     sec, nsec = _STAMP.unpack_from(raw, 4)
                     stamp = sec * 1_000_000_000 + nsec
                     if signal_topic:
+                        # no sample time of this run (off the grid, after its end): not
+                        # its data, and never a reason to drop one of its samples later
                         k = coverage.index(stamp)
-                        if (coverage.has(k) if k is not None else stamp in off_grid):
-                            self.duplicates += 1     # a re-sent (or repaired twice) sample
+                        if k is None or stamp > self._last_stamp_ns:
+                            self.refused_stamps += 1
+                            return
+                        if not repair and self._implausible(stamp, is_measurement):
+                            self.refused_stamps += 1
+                            return
+                        crc = zlib.crc32(raw) if crcs is not None else 0
+                        if coverage.has(k):
+                            if crcs is not None and crcs[k] != crc:
+                                self.conflicts[topic] += 1    # not a re-send: see _crc
+                            else:
+                                self.duplicates += 1  # a re-sent (or repaired twice) sample
                             return
                 else:
                     stamp = self._latest_sample_ns
@@ -256,10 +291,9 @@ class RecorderNode(StackNode):
                     return
                 self.counts[topic] += 1
                 if signal_topic:
-                    if k is not None:
-                        coverage.add(k)
-                    else:
-                        off_grid.add(stamp)
+                    coverage.add(k)
+                    if crcs is not None:
+                        crcs[k] = crc
                     self._progress = True
                     if repair:
                         self.repaired += 1
@@ -272,6 +306,16 @@ class RecorderNode(StackNode):
                     self._on_status(raw)
 
         return on_message
+
+    def _implausible(self, stamp: int, is_measurement: bool) -> bool:
+        """A live signal sample whose stamp is far ahead of or behind the measurements
+        (``core/stamp_window.py``, wall-clock lead in either mode: the recorder is not in
+        the loop).  Refused, it is missing, and fetched from its producer if it is one
+        of the run's."""
+        now = time.monotonic()
+        if is_measurement:
+            return self.window.admit(stamp, now) is not None
+        return self.window.check(stamp, now) is not None
 
     def _fail_write(self, exc: Exception) -> None:
         """Writing failed (e.g. the disk is full): close what there is, exit 3."""
@@ -375,6 +419,29 @@ class RecorderNode(StackNode):
                 missing[topic] = gaps
         self._repair_gaps(missing, now)
 
+    def _listen_if_a_stream_died(self) -> None:
+        """A signal topic whose newest sample lags another's by more than ``_DEAD_LAG``
+        of sample time on two passes in a row no longer arrives live (Fast DDS can stop
+        delivering one producer's data to this participant after a SIGKILL elsewhere in
+        the domain: seen, 1180 measurements missing and growing while the commands came
+        on): listen to the signal topics through the fresh participant too, instead of
+        fetching the whole rest of the run 250 samples a request."""
+        if self._repair is not None and self._repair.listening:
+            return
+        lag = self._DEAD_LAG * self.params["loop.rate_hz"]
+        highest = {t: self.coverage[t].highest for t in self._expected}
+        lead = max(highest.values(), default=-1)
+        dead = sorted(t for t, h in highest.items() if lead - h > lag)
+        self._dead_passes = self._dead_passes + 1 if dead else 0
+        if self._dead_passes < 2:
+            return
+        self.get_logger().warn(
+            f"{', '.join(dead)}: more than {self._DEAD_LAG:g} s of samples behind the other "
+            "signal topics (a stream Fast DDS stopped delivering here, or a producer that "
+            "stopped): listening to the signal topics through a fresh participant too")
+        self._open_repair_channel().listen(lambda t: self._callback(t, topics.JOINT_STATE),
+                                           QOS_RECORD)
+
     def _missing_at_end(self) -> Dict[str, List[List[int]]]:
         samples = int(self._end_status.get("samples", 0)) if self._end_status else (
             self.coverage[topics.MEASUREMENT].highest + 1)
@@ -428,6 +495,7 @@ class RecorderNode(StackNode):
                                            "reported the end of the run")
                 self._start_final_repair(now)
             return
+        self._listen_if_a_stream_died()
         self._since_repair += dt
         if self._since_repair >= self._REPAIR_EVERY or any(self._asked.values()):
             # a pass per second; while a repair runs, the next chunk as soon as it may
@@ -516,6 +584,10 @@ class RecorderNode(StackNode):
             reason = "the bag ends before the plant reported the end of the run"
         if not reason and any(missing.values()):
             reason = "samples missing: " + summarize(list(missing.items()))
+        if not reason and any(self.conflicts.values()):
+            reason = ("samples that came twice with different contents (another publisher "
+                      "on the stack's topics; the first one is in the bag): "
+                      + summarize(list(self.conflicts.items())))
         return {"complete": not reason, "reason": reason, "missing": missing,
                 "absent": absent, "samples": samples, "end_status": self._end_status}
 
@@ -547,6 +619,8 @@ class RecorderNode(StackNode):
             writer.set_custom_data("r2r.absent", json.dumps(info["absent"]))
             writer.set_custom_data("r2r.expected_topics", json.dumps(self._expected))
             writer.set_custom_data("r2r.end_status", json.dumps(info["end_status"] or {}))
+            writer.set_custom_data("r2r.refused_stamps", str(self.refused_stamps))
+            writer.set_custom_data("r2r.conflicts", json.dumps(self.conflicts))
             writer.close()
         except (OSError, BagError) as exc:
             self.get_logger().error(f"closing the bag failed: {exc}")
@@ -566,7 +640,8 @@ class RecorderNode(StackNode):
         self.get_logger().info(
             f"bag closed: {self.path} ({summary}; {self.duplicates} re-sent samples "
             f"skipped, {self.repaired} repaired of {self._asked_total} asked for, "
-            f"{self.bad_messages} unreadable messages dropped)"
+            f"{self.bad_messages} unreadable messages dropped, {self.refused_stamps} "
+            "samples stamped outside this run refused)"
             + ("" if info["complete"] else f"; INCOMPLETE: {info['reason']}"))
         return info
 

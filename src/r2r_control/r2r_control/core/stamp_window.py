@@ -1,0 +1,165 @@
+"""Which sample stamps can belong to the running loop (issue 11; ``docs/stamp_window.md``).
+
+Every signal sample of a run is stamped ``k * period_ns`` with ``0 <= k <= n_steps``
+(:func:`r2r_control.core.plant.sample_time`), and the plant's sample clock moves on by
+one period per command in lockstep and never faster than the wall clock in real time
+(one step per timer tick; missed ticks are skipped, not caught up).  A node that takes
+whatever stamp comes can be stopped for good by one stray message stamped in the
+future: its "newest sample" jumps ahead and every real sample after it looks old.
+
+:class:`StampWindow` says whether a stamp is plausible before the node lets it change
+anything:
+
+* **outside the run**: negative, off the sample grid, or after ``loop.duration``;
+* **ahead**: more than one period ahead of the newest accepted sample in lockstep; in
+  real time more than the wall time elapsed since that sample arrived plus
+  ``loop.stamp_window``;
+* **behind**: more than ``loop.stamp_window`` behind the newest accepted sample.
+
+A refused stamp never moves the window.  One exception keeps a node from being locked
+out by its own loop, whose stream moved on while the node was away or behind (an
+observer back from a stall, or one that fell behind a lockstep loop that does not wait
+for it and lost samples from its queue): the window moves to refused "ahead" stamps
+(``resyncs``) when ``RESYNC_RUN`` of them in a row are one period apart each, or when two
+in a row continue each other (the same stamp, or one period apart) after
+``loop.stamp_window`` of wall time without any accepted stamp.  One stray message cannot do that; a foreign stream that mimics the
+plant's can, which is what run identity and DDS Security are for (README, "Untrusted
+input").
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping, Optional, Tuple
+
+from r2r_control.core.plant import sample_period
+
+#: Counter labels of the three kinds of refused stamp (in the nodes' diagnostics).
+OUTSIDE, AHEAD, BEHIND = "stamps_outside_run", "stamps_ahead", "stamps_behind"
+LABELS = (OUTSIDE, AHEAD, BEHIND)
+#: Refused "ahead" stamps in a row, each continuing the one before, after which the
+#: window moves to them however recently a stamp was accepted (module doc).
+RESYNC_RUN = 5
+
+
+class StampWindow:
+    """The plausible stamps of one input stream of a node.
+
+    Parameters
+    ----------
+    period_ns : int
+        Sample period, ns (``LoopConfig.period_ns``).
+    n_steps : int
+        Samples of the run after sample 0 (the last stamp is ``n_steps * period_ns``).
+    lockstep : bool
+        ``loop.mode == "lockstep"``.
+    window_s : float
+        ``loop.stamp_window``, s: how far behind the newest sample a stamp may be, the
+        lead allowed for delivery delays in real time, and the wall time without an
+        accepted stamp after which the window may resync.
+    """
+
+    def __init__(self, period_ns: int, n_steps: int, lockstep: bool, window_s: float):
+        if period_ns <= 0 or n_steps < 0 or not window_s > 0:
+            raise ValueError(f"bad stamp window: period {period_ns} ns, {n_steps} steps, "
+                             f"window {window_s} s")
+        self.period_ns = int(period_ns)
+        self.last_ns_allowed = int(n_steps) * self.period_ns
+        self.lockstep = bool(lockstep)
+        self.window_ns = int(round(window_s * 1e9))
+        self.window_s = float(window_s)
+        self.newest_ns: Optional[int] = None    # newest accepted stamp
+        self._newest_wall: Optional[float] = None
+        self._candidate: Optional[int] = None   # last refused "ahead" stamp
+        self._run = 0                           # refused "ahead" stamps in a row, each
+        self.resyncs = 0                        # continuing the one before
+
+    @classmethod
+    def from_flat(cls, params: Mapping[str, Any]) -> "StampWindow":
+        """The window of a run of ``params`` (``loop.*``)."""
+        return cls(period_ns(params), int(round(params["loop.duration"] * params["loop.rate_hz"])),
+                   params["loop.mode"] == "lockstep", params["loop.stamp_window"])
+
+    def check(self, stamp_ns: Optional[int], wall_s: float) -> Optional[Tuple[str, str]]:
+        """None when ``stamp_ns`` may be a sample of this run; else (counter label,
+        reason).  ``wall_s``: a monotonic wall clock, s.  Changes nothing."""
+        outside = outside_run(stamp_ns, self.period_ns, self.last_ns_allowed)
+        if outside is not None or self.newest_ns is None:
+            return outside
+        t = stamp_ns / 1e9
+        lead = self.lead_ns(wall_s)
+        if stamp_ns - self.newest_ns > lead:
+            return AHEAD, (f"stamp {t:.9g} s is ahead of the loop's clock (newest sample "
+                           f"{self.newest_ns / 1e9:.9g} s, at most {lead / 1e9:.3g} s ahead)")
+        if self.newest_ns - stamp_ns > self.window_ns:
+            return BEHIND, (f"stamp {t:.9g} s is more than loop.stamp_window = "
+                            f"{self.window_s:g} s behind the newest sample "
+                            f"({self.newest_ns / 1e9:.9g} s)")
+        return None
+
+    def lead_ns(self, wall_s: float) -> int:
+        """How far ahead of the newest accepted stamp a stamp may be now, ns."""
+        if self.lockstep:
+            return self.period_ns
+        elapsed = max(0.0, wall_s - self._newest_wall)
+        return int(elapsed * 1e9) + self.window_ns
+
+    def accept(self, stamp_ns: int, wall_s: float) -> None:
+        """``stamp_ns`` (checked) was taken: it moves the window when it is the newest."""
+        if self.newest_ns is None or stamp_ns >= self.newest_ns:
+            self.newest_ns, self._newest_wall = int(stamp_ns), float(wall_s)
+        self._candidate, self._run = None, 0
+
+    def admit(self, stamp_ns: Optional[int], wall_s: float) -> Optional[Tuple[str, str]]:
+        """:meth:`check`, then :meth:`accept` what passes; a refused "ahead" stamp that
+        continues the previous refused one after ``loop.stamp_window`` without any
+        accepted stamp resyncs the window to it (module doc).  Returns what check did."""
+        refused = self.check(stamp_ns, wall_s)
+        if refused is None:
+            self.accept(stamp_ns, wall_s)
+            return None
+        if refused[0] == AHEAD:
+            cand, self._candidate = self._candidate, stamp_ns
+            step = None if cand is None else stamp_ns - cand
+            self._run = self._run + 1 if step == self.period_ns else 1
+            quiet = wall_s - self._newest_wall >= self.window_s
+            if self._run >= RESYNC_RUN or (quiet and step in (0, self.period_ns)):
+                self.newest_ns, self._newest_wall = int(stamp_ns), float(wall_s)
+                self._candidate, self._run = None, 0
+                self.resyncs += 1
+                return None
+        return refused
+
+
+def period_ns(params: Mapping[str, Any]) -> int:
+    """The sample period of ``params``, integer ns (as ``PlantConfig.period_ns``)."""
+    return int(round(sample_period(params["loop.rate_hz"]) * 1e9))
+
+
+def outside_run(stamp_ns: Optional[int], period: int,
+                last_ns: int) -> Optional[Tuple[str, str]]:
+    """(OUTSIDE, reason) for a stamp that is no sample time ``k * period`` of a run
+    whose last sample is ``last_ns``; None for one that is."""
+    if stamp_ns is None:
+        return OUTSIDE, "no readable stamp"
+    t = stamp_ns / 1e9
+    if stamp_ns < 0 or stamp_ns % period:
+        return OUTSIDE, f"stamp {t:.9g} s is not a sample time of this run (period {period / 1e9:g} s)"
+    if stamp_ns > last_ns:
+        return OUTSIDE, f"stamp {t:.9g} s is after the run's end ({last_ns / 1e9:g} s, loop.duration)"
+    return None
+
+
+def command_refusal(stamp_ns: Optional[int], clock_ns: int, period: int, last_ns: int,
+                    window_s: float) -> Optional[Tuple[str, str]]:
+    """The plant's rule for a command stamp: it answers a sample the plant has published,
+    at most ``window_s`` before its newest one ``clock_ns``.  None, or (label, reason)."""
+    outside = outside_run(stamp_ns, period, last_ns)
+    if outside is not None:
+        return outside
+    if stamp_ns > clock_ns:
+        return AHEAD, (f"stamp {stamp_ns / 1e9:.9g} s is ahead of the plant's clock "
+                       f"({clock_ns / 1e9:.9g} s): it answers no sample the plant has sent")
+    if clock_ns - stamp_ns > int(round(window_s * 1e9)):
+        return BEHIND, (f"stamp {stamp_ns / 1e9:.9g} s is more than loop.stamp_window = "
+                        f"{window_s:g} s behind the plant's clock ({clock_ns / 1e9:.9g} s)")
+    return None

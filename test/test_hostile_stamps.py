@@ -1,0 +1,217 @@
+"""Stray stamps on the stack's topics (issue 11): a neighbour on the ROS graph publishes
+single messages with stamps no sample of the run has, while a real lockstep stack runs.
+
+Real processes (plant, HGDOB observer, controller, recorder), the paper scenario for 6 s,
+and a test node that, once the loop is past t = 1.2 s, publishes on the loop's input
+topics:
+
+* ``/r2r/measurement``: one stamped 2e9 s (after the run's end), one off the sample grid,
+  one stamped 0 (more than ``loop.stamp_window`` behind), each a plausible sample;
+* ``/r2r/command``: one stamped 2e9 s, one 3 s ahead of the plant's clock, one stamped
+  0 with zero torques;
+* ``/r2r/disturbance_estimate``: one stamped 2e9 s, one 3 s ahead.
+
+Before issue 11 the first of these alone stopped the loop for good (the controller and
+observer took it as their newest sample and dropped every real one as old).  Now: the run
+finishes, every node exits 0, the bag is complete and equal to ``simulate()`` of the same
+parameters to 1e-12, every refused stamp is counted by kind in the nodes' diagnostics,
+and the recorder counts the signal messages it refused (``r2r.refused_stamps``).
+
+A second case: one plausible measurement stamped ahead on the grid, inside the run.  The
+loop is untouched (commands equal ``simulate()``), but the recorder cannot tell it from
+the plant's sample of that stamp, which comes later: the bag says so
+(``r2r.conflicts``, complete false, recorder exit 3) instead of passing it off as the
+run.  Telling publishers apart needs run identity or DDS Security (README).
+"""
+
+import json
+import os
+import sys
+import time
+
+import numpy as np
+import pytest
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(HERE, "helpers"))
+sys.path.insert(0, os.path.join(HERE, "..", "src", "r2r_control"))
+
+from r2r_control import analysis, bagio, topics  # noqa: E402
+from r2r_control.core.simulation import simulate  # noqa: E402
+from r2r_control.ros.node_runtime import labeled_vector  # noqa: E402
+from rclpy.duration import Duration  # noqa: E402
+
+from faults_stack import HGDOB, Watcher, measurement, node_env, start_stack  # noqa: E402
+from stack_common import merged_params  # noqa: E402
+
+DURATION = 6.0
+INJECT_AT = 1.2         # s of sample time
+FAR = 2_000_000_000 * 1_000_000_000      # 2e9 s, in ns
+GROUPS = ("measurement", "truth", "estimate", "control")
+
+
+def _command(stamp_ns, torques):
+    return labeled_vector(stamp_ns, list(topics.COMMAND_NAMES), list(torques))
+
+
+def _estimate(stamp_ns):
+    from r2r_control.core.observers import ESTIMATE_LABELS
+    return labeled_vector(stamp_ns, list(ESTIMATE_LABELS), [5.0] * len(ESTIMATE_LABELS))
+
+
+def _run(tmp_path, inject):
+    """Run the stack; ``inject(watcher, now_ns)`` publishes once the loop is at INJECT_AT
+    (``now_ns()``: the newest sample time the watcher has seen).  Its publishers are made
+    then: before the start a second publisher of /r2r/command keeps the plant waiting."""
+    bag = str(tmp_path / "bag")
+    w = Watcher()
+    w.subscribe(topics.MEASUREMENT, latest_only=True)
+    stack = start_stack(node_env(), tmp_path / "logs", param_files=HGDOB,
+                        overrides={"loop.duration": DURATION}, recorders={"recorder": bag},
+                        extra_subscribers=1)
+    try:
+        def now_ns():
+            last = w.latest(topics.MEASUREMENT)
+            return last.stamp if last else -1
+        w.wait_for(lambda: now_ns() >= INJECT_AT * 1e9, 120.0, f"sample time {INJECT_AT} s")
+        inject(w, now_ns)
+        codes = stack.wait(["plant", "observer", "controller", "recorder"], 180.0)
+    finally:
+        logs = stack.logs()
+        stack.stop()
+        w.close()
+    return bag, codes, logs
+
+
+def _diag(bag, node):
+    d = bagio.read_bag(bag, [topics.DIAGNOSTICS[node]])[topics.DIAGNOSTICS[node]]
+    return dict(zip(d.names, d.effort[-1]))
+
+
+def _assert_equals_simulate(bag, groups=GROUPS):
+    bag_run = analysis.load_run(bag, allow_incomplete=True, warn=None)
+    sim = simulate(merged_params(HGDOB, **{"loop.duration": DURATION}))
+    for group in groups:
+        a, b = getattr(bag_run, group), getattr(sim, group)
+        for col in b:
+            assert a[col].shape == b[col].shape, (group, col, a[col].shape, b[col].shape)
+            diff = float(np.max(np.abs(a[col] - b[col])))
+            assert diff <= 1e-12, f"{group}.{col} differs from simulate() by {diff:g}"
+
+
+def test_stray_stamps_are_refused_and_the_bag_is_the_clean_run(tmp_path):
+    def inject(w, now_ns):
+        meas = w.publisher(topics.MEASUREMENT)
+        cmd = w.publisher(topics.COMMAND)
+        est = w.publisher(topics.ESTIMATE)
+        w.wait_subscribers(meas, 3)       # observer, controller, recorder
+        w.wait_subscribers(cmd, 2)        # plant, recorder
+        w.wait_subscribers(est, 2)        # controller, recorder
+        now = now_ns()
+        assert now < (DURATION - 0.5) * 1e9, "the run is nearly over: lengthen DURATION"
+        meas.publish(measurement(FAR))
+        meas.publish(measurement(now + 500_000))          # off the 1 ms grid
+        meas.publish(measurement(0))                      # > 1 s behind (window 1 s)
+        cmd.publish(_command(FAR, (20.0, -20.0)))
+        # ahead, by more than the recorder's lead even if delivered 2 s late
+        cmd.publish(_command(now_ns() + 3_000_000_000, (20.0, -20.0)))
+        cmd.publish(_command(0, (0.0, 0.0)))              # behind: a t = 0 zero torque
+        est.publish(_estimate(FAR))
+        est.publish(_estimate(now_ns() + 3_000_000_000))
+        for pub in (meas, cmd, est):      # delivered before the watcher goes
+            assert pub.wait_for_all_acked(Duration(seconds=30)), pub.topic_name
+
+    bag, codes, logs = _run(tmp_path, inject)
+    assert codes == {"plant": 0, "observer": 0, "controller": 0, "recorder": 0}, logs
+    custom = bagio.bag_summary(bag)["custom_data"]
+    status = json.loads(bagio.read_strings(bag, topics.STATUS)[-1][1])
+    assert status["state"] == "finished", status
+    _assert_equals_simulate(bag)
+    # counted by kind, where each message went
+    ctrl, obs, plant = (_diag(bag, n) for n in ("controller", "observer", "plant"))
+    print(f"controller {ctrl}\nobserver {obs}\nplant {plant}\nrecorder refused "
+          f"{custom['r2r.refused_stamps']}")
+    assert ctrl["stamps_outside_run"] >= 3 and ctrl["stamps_behind"] >= 1, ctrl   # 2 meas + est
+    assert ctrl["stamps_ahead"] >= 1, ctrl                                      # the estimate
+    assert obs["stamps_outside_run"] >= 2 and obs["stamps_behind"] >= 1, obs
+    assert plant["stamps_outside_run"] >= 1 and plant["stamps_ahead"] >= 1, plant
+    assert plant["stamps_behind"] >= 1, plant
+    assert custom["r2r.complete"] == "true", custom
+    assert int(custom["r2r.refused_stamps"]) == 8, custom    # every one of them
+
+
+def test_plausible_foreign_measurement_leaves_the_loop_alone_and_the_bag_says_so(tmp_path):
+    def inject(w, now_ns):
+        meas = w.publisher(topics.MEASUREMENT)
+        w.wait_subscribers(meas, 3)
+        meas.publish(measurement(now_ns() + 600_000_000))   # on the grid, 0.6 s ahead
+        assert meas.wait_for_all_acked(Duration(seconds=30))
+
+    bag, codes, logs = _run(tmp_path, inject)
+    assert codes["plant"] == codes["observer"] == codes["controller"] == 0, logs
+    ctrl, obs = _diag(bag, "controller"), _diag(bag, "observer")
+    assert ctrl["stamps_ahead"] >= 1 and obs["stamps_ahead"] >= 1, (ctrl, obs)
+    _assert_equals_simulate(bag, ("control", "estimate"))
+    custom = bagio.bag_summary(bag)["custom_data"]
+    conflicts = json.loads(custom["r2r.conflicts"])[topics.MEASUREMENT]
+    refused = int(custom["r2r.refused_stamps"])
+    print(f"recorder: conflicts {conflicts}, refused {refused}, complete {custom['r2r.complete']}")
+    # the recorder got it either before the plant's sample of that stamp or after it: a
+    # conflict, and the bag says it is not the run; or (delivered more than
+    # loop.stamp_window late) refused as behind, and the bag is the run
+    assert conflicts + refused == 1, custom
+    if conflicts:
+        assert codes["recorder"] == 3, logs
+        assert custom["r2r.complete"] == "false", custom
+        assert "different contents" in custom["r2r.incomplete_reason"], custom
+    else:
+        assert codes["recorder"] == 0 and custom["r2r.complete"] == "true", custom
+        _assert_equals_simulate(bag)
+
+
+# -- who counts as a second controller ------------------------------------------------------
+
+def _plant_waiting_for_a_controller(tmp_path):
+    from faults_stack import PAPER, NodeProcess
+    w = Watcher()
+    w.subscribe(topics.MEASUREMENT, depth=100)
+    plant = NodeProcess("plant", node_env(), tmp_path, param_files=PAPER, overrides={
+        "plant.wait_for_subscribers": 1, "plant.wait_for_recorder": False,
+        "loop.duration": 1.0})
+    return w, plant
+
+
+def test_a_publisher_of_another_type_is_no_second_controller(tmp_path):
+    """A std_msgs/String publisher on /r2r/command (it cannot even match) used to keep the
+    lockstep plant from starting as "2 publishers of /r2r/command"."""
+    from std_msgs.msg import String
+    w, plant = _plant_waiting_for_a_controller(tmp_path)
+    stranger = Watcher()              # (one participant cannot have both types on a topic)
+    try:
+        stranger.node.create_publisher(String, topics.COMMAND, 10)
+        w.wait_for(lambda: "std_msgs/msg/String" in [
+            t for _n, ts in w.node.get_topic_names_and_types() if _n == topics.COMMAND
+            for t in ts], 30.0, "the String publisher in the graph")
+        w.publisher(topics.COMMAND)                         # the controller
+        w.wait_for(lambda: w.latest(topics.MEASUREMENT), 60.0, "the plant's sample 0")
+        assert "publishers of /r2r/command" not in plant.log(), plant.log()[-2000:]
+    finally:
+        plant.stop()
+        stranger.close()
+        w.close()
+
+
+def test_two_controllers_keep_the_plant_waiting_until_one_leaves(tmp_path):
+    w, plant = _plant_waiting_for_a_controller(tmp_path)
+    try:
+        first = w.publisher(topics.COMMAND)
+        second = w.publisher(topics.COMMAND)
+        w.wait_for(lambda: "2 publishers of /r2r/command" in plant.log(), 60.0,
+                   "the plant's refusal to start")
+        assert w.latest(topics.MEASUREMENT) is None         # not started
+        w.node.destroy_publisher(second)
+        w.wait_for(lambda: w.latest(topics.MEASUREMENT), 30.0, "the start once one is left")
+        assert first is not None
+    finally:
+        plant.stop()
+        w.close()
