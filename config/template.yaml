@@ -224,6 +224,8 @@
     recorder.bag_path: ""
     # rosbag2 storage plugin: 'mcap' (Jazzy's default) or 'sqlite3'. Allowed: one of 'mcap', 'sqlite3'. Fixed for a run.
     recorder.storage: "mcap"
+    # Wall time between forced writes of the bag's pending data (MCAP: the open chunk is closed, else at 1 MiB; sqlite3: a commit). What a killed recorder or a full disk can lose; recover_bag reads the rest back. Smaller: less lost, more, smaller chunks. [s] Allowed: (0.01, 3600] s. Fixed for a run.
+    recorder.flush_interval: 1.0
     # Comma-separated topics that must have a publisher before the recorder subscribes to /r2r/measurement (and so lets a lockstep plant start): nothing of the run is missed. Empty: record whatever comes. Allowed: any. Fixed for a run.
     recorder.wait_for_topics: "/r2r/command,/r2r/disturbance_estimate,/r2r/controller/internals,/r2r/truth"
     # After the plant reports the end of the run, the recorder closes the bag once every measurement is in and the other nodes have left (they leave when the recorder has acknowledged all they sent, see loop.linger_timeout), or at the latest after this long (wall clock). Keep it above loop.linger_timeout. [s] Allowed: (0, 3600] s. Fixed for a run.

@@ -1584,7 +1584,11 @@ def recover_bag(path: PathLike, *, keep_original: bool = True) -> Dict[str, Any]
     errors: List[str] = []
     params_text: Optional[str] = None
     writer = Writer(work, version=Writer.VERSION_LATEST, storage_plugin=_STORAGE_PLUGINS[storage])
-    writer.open()
+    try:
+        writer.open()
+    except OSError as exc:
+        shutil.rmtree(work_root, ignore_errors=True)
+        raise BagError(p, _no_room_to_recover(exc)) from None
     try:
         conns: Dict[Any, Any] = {}
         topic_of: Dict[Any, str] = {}
@@ -1642,14 +1646,43 @@ def recover_bag(path: PathLike, *, keep_original: bool = True) -> Dict[str, Any]
             + (f"; {chunks_ok} chunks read, {chunks_bad} damaged, {torn} torn bytes at the end" if scans else ""),
         )
         writer.close()
-    except BaseException:
+    except BaseException as exc:
         try:
             writer.abort()
+        except Exception:  # noqa: BLE001 - e.g. no space left for the abort either
+            pass
         finally:
             shutil.rmtree(work_root, ignore_errors=True)
+        if isinstance(exc, OSError):
+            raise BagError(p, _no_room_to_recover(exc)) from None
         raise
+    try:
+        new_files = _swap_in_recovered(p, files, work, keep_original)
+    except OSError as exc:
+        raise BagError(p, _no_room_to_recover(exc)) from None
+    finally:
+        shutil.rmtree(work_root, ignore_errors=True)
+    return {
+        "recovered": True,
+        "storage": storage,
+        "messages": total,
+        "topics": counts,
+        "chunks_ok": sum(s.chunks_ok for s in scans),
+        "chunks_bad": sum(s.chunks_bad for s in scans),
+        "torn_bytes": sum(s.torn_tail for s in scans),
+        "orphans": orphans,
+        "errors": errors,
+        "files": sorted(new_files),
+    }
 
-    # Swap the new bag in.
+
+def _no_room_to_recover(exc: OSError) -> str:
+    return (f"cannot write the recovered bag next to the damaged one ({exc.strerror or exc}); "
+            "copy the bag folder to a filesystem with room and run recover_bag on the copy")
+
+
+def _swap_in_recovered(p: Path, files, work: Path, keep_original: bool) -> List[str]:
+    """Replace the damaged storage files (and metadata) of ``p`` by the recovered ones."""
     for f in files:
         if keep_original:
             f.replace(f.with_name(f.name + ".unfinished"))
@@ -1665,19 +1698,7 @@ def recover_bag(path: PathLike, *, keep_original: bool = True) -> Dict[str, Any]
     for f in work.iterdir():
         f.replace(p / f.name)
         new_files.append(f.name)
-    shutil.rmtree(work_root, ignore_errors=True)
-    return {
-        "recovered": True,
-        "storage": storage,
-        "messages": total,
-        "topics": counts,
-        "chunks_ok": sum(s.chunks_ok for s in scans),
-        "chunks_bad": sum(s.chunks_bad for s in scans),
-        "torn_bytes": sum(s.torn_tail for s in scans),
-        "orphans": orphans,
-        "errors": errors,
-        "files": sorted(new_files),
-    }
+    return new_files
 
 
 def read_strings(path: PathLike, topic: str) -> List[Tuple[int, str]]:

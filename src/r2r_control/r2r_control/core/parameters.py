@@ -481,6 +481,11 @@ RECORDER_PARAMS: Tuple[ParamSpec, ...] = (
     ParamSpec("recorder.storage", STRING, "mcap", "-",
               "rosbag2 storage plugin: 'mcap' (Jazzy's default) or 'sqlite3'.",
               choices=("mcap", "sqlite3")),
+    _d("recorder.flush_interval", 1.0, "s",
+       "Wall time between forced writes of the bag's pending data (MCAP: the open chunk is "
+       "closed, else at 1 MiB; sqlite3: a commit). What a killed recorder or a full disk "
+       "can lose; recover_bag reads the rest back. Smaller: less lost, more, smaller chunks.",
+       0.01, 3600.0, positive=True),
     ParamSpec("recorder.wait_for_topics", STRING,
               "/r2r/command,/r2r/disturbance_estimate,/r2r/controller/internals,/r2r/truth", "-",
               "Comma-separated topics that must have a publisher before the recorder subscribes "

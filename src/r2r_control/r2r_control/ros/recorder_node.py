@@ -131,7 +131,8 @@ class RecorderNode(StackNode):
         self.writer: Optional[BagWriter] = None
         try:
             self.writer = BagWriter(self.path, storage=p["recorder.storage"], run_parameters=p,
-                                    description=f"r2r_control run, loop.mode={p['loop.mode']}")
+                                    description=f"r2r_control run, loop.mode={p['loop.mode']}",
+                                    flush_interval_s=p["recorder.flush_interval"])
         except (OSError, BagError) as exc:
             # e.g. the bag exists already: refuse before touching anything
             raise ParameterError([f"recorder.bag_path = {self.path!r}: {exc}"]) from None
