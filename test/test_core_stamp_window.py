@@ -96,6 +96,24 @@ def test_resync_on_a_run_of_consecutive_stamps_without_waiting():
     assert w2.resyncs == 0 and w2.newest_ns == 0
 
 
+def test_a_stray_taken_first_is_given_back_to_the_loop():
+    """The first stamp a node sees is checked against the grid and the end only: a stray
+    near the end taken first makes the loop's samples look "behind", and the loop's own
+    stream takes the window back after RESYNC_RUN of them (lockstep: the waiting plant's
+    re-sends of one sample, after a quiet window)."""
+    w = _window(False)
+    assert w.admit(9000 * MS, 0.0) is None                 # the stray, first
+    for k in range(RESYNC_RUN - 1):
+        assert w.admit(k * MS, 0.01 + 0.001 * k)[0] == BEHIND
+    assert w.admit((RESYNC_RUN - 1) * MS, 0.02) is None
+    assert w.newest_ns == (RESYNC_RUN - 1) * MS and w.resyncs == 1
+    lock = _window(True)
+    assert lock.admit(9000 * MS, 0.0) is None
+    assert lock.admit(0, 0.1)[0] == BEHIND                  # the plant's sample 0 ...
+    assert lock.admit(0, 1.1) is None                       # ... re-sent after 1 s
+    assert lock.newest_ns == 0 and lock.admit(MS, 1.2) is None
+
+
 def test_command_stamps_answer_a_sample_the_plant_has_sent():
     clock, last = 5000 * MS, 10_000 * MS
     assert command_refusal(clock, clock, MS, last, 1.0) is None

@@ -59,7 +59,7 @@ def _estimate(stamp_ns):
     return labeled_vector(stamp_ns, list(ESTIMATE_LABELS), [5.0] * len(ESTIMATE_LABELS))
 
 
-def _run(tmp_path, inject):
+def _run(tmp_path, inject, overrides=None):
     """Run the stack; ``inject(watcher, now_ns)`` publishes once the loop is at INJECT_AT
     (``now_ns()``: the newest sample time the watcher has seen).  Its publishers are made
     then: before the start a second publisher of /r2r/command keeps the plant waiting."""
@@ -67,7 +67,8 @@ def _run(tmp_path, inject):
     w = Watcher()
     w.subscribe(topics.MEASUREMENT, latest_only=True)
     stack = start_stack(node_env(), tmp_path / "logs", param_files=HGDOB,
-                        overrides={"loop.duration": DURATION}, recorders={"recorder": bag},
+                        overrides={"loop.duration": DURATION, **(overrides or {})},
+                        recorders={"recorder": bag},
                         extra_subscribers=1)
     try:
         def now_ns():
@@ -104,7 +105,7 @@ def test_stray_stamps_are_refused_and_the_bag_is_the_clean_run(tmp_path):
         meas = w.publisher(topics.MEASUREMENT)
         cmd = w.publisher(topics.COMMAND)
         est = w.publisher(topics.ESTIMATE)
-        w.wait_subscribers(meas, 3)       # observer, controller, recorder
+        w.wait_subscribers(meas, 4)       # observer, controller, recorder, the watcher itself
         w.wait_subscribers(cmd, 2)        # plant, recorder
         w.wait_subscribers(est, 2)        # controller, recorder
         now = now_ns()
@@ -143,7 +144,7 @@ def test_stray_stamps_are_refused_and_the_bag_is_the_clean_run(tmp_path):
 def test_plausible_foreign_measurement_leaves_the_loop_alone_and_the_bag_says_so(tmp_path):
     def inject(w, now_ns):
         meas = w.publisher(topics.MEASUREMENT)
-        w.wait_subscribers(meas, 3)
+        w.wait_subscribers(meas, 4)          # observer, controller, recorder, the watcher
         meas.publish(measurement(now_ns() + 600_000_000))   # on the grid, 0.6 s ahead
         assert meas.wait_for_all_acked(Duration(seconds=30))
 
@@ -167,6 +168,67 @@ def test_plausible_foreign_measurement_leaves_the_loop_alone_and_the_bag_says_so
     else:
         assert codes["recorder"] == 0 and custom["r2r.complete"] == "true", custom
         _assert_equals_simulate(bag)
+
+
+def test_command_flood_in_lockstep_is_seen_and_the_bag_says_so(tmp_path):
+    """A stranger floods /r2r/command with the current stamp and (20, -20) N m (issue 11:
+    applied on 351 of 6000 samples, warned nowhere).  Its stamps are plausible, so it
+    cannot be told from the controller by stamp: but one controller answers a sample
+    once, so two different commands for one sample are counted by the plant
+    (``conflicting_commands``, an error naming the publishers) and the recorder marks the
+    bag incomplete (``r2r.conflicts`` of /r2r/command, exit 3): never "run OK"."""
+    def inject(w, now_ns):
+        cmd = w.publisher(topics.COMMAND)
+        w.wait_subscribers(cmd, 2)
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            cmd.publish(_command(now_ns(), (20.0, -20.0)))
+            time.sleep(0.001)
+        assert cmd.wait_for_all_acked(Duration(seconds=30))
+
+    bag, codes, logs = _run(tmp_path, inject)
+    assert codes["plant"] == codes["observer"] == codes["controller"] == 0, logs
+    plant = _diag(bag, "plant")
+    custom = bagio.bag_summary(bag)["custom_data"]
+    conflicts = json.loads(custom["r2r.conflicts"])[topics.COMMAND]
+    print(f"plant {plant}\nrecorder conflicts {custom['r2r.conflicts']}")
+    assert plant["conflicting_commands"] >= 1, plant
+    assert "two different commands for sample" in logs, logs
+    assert conflicts >= 1 and custom["r2r.complete"] == "false", custom
+    assert codes["recorder"] == 3, logs
+
+
+def test_stray_end_status_and_repair_request_change_nothing(tmp_path):
+    """One latched ``{"state": "finished"}`` on /r2r/status ended the controller and
+    observer mid-run (issue 11: they left ``loop.linger_timeout`` later; 1 s here), and a
+    repair request whose ranges [0, 1e12] and [1e12, 0] sum to 2 samples would have kept
+    the plant's executor busy for ever; now the run goes on to its end, the bag is
+    complete and equal to ``simulate()``."""
+    from std_msgs.msg import String
+    from r2r_control.ros.node_runtime import QOS_STATUS
+
+    def inject(w, now_ns):
+        # the plant's own QoS (latched, a 1 s liveliness lease): every reader of it matches
+        status = w.node.create_publisher(String, topics.STATUS, QOS_STATUS)
+        repair = w.node.create_publisher(String, topics.REPAIR_REQUEST, 10)
+        w.wait_subscribers(status, 5)           # observer, controller (2 each), recorder
+        w.wait_subscribers(repair, 1)
+        status.publish(String(data=json.dumps({"state": "finished", "samples": 1})))
+        status.publish(String(data=json.dumps({"state": "finished"})))
+        repair.publish(String(data=json.dumps({
+            "id": "stranger", "topic": topics.MEASUREMENT, "ranges": [[0, 10**12], [10**12, 0]],
+            "period_ns": 1_000_000})))
+        for pub in (status, repair):
+            assert pub.wait_for_all_acked(Duration(seconds=30)), pub.topic_name
+
+    bag, codes, logs = _run(tmp_path, inject, {"loop.linger_timeout": 1.0})
+    assert codes == {"plant": 0, "observer": 0, "controller": 0, "recorder": 0}, logs
+    assert "ignoring an end status" in logs, logs
+    assert "ignored a malformed repair request" in logs, logs
+    custom = bagio.bag_summary(bag)["custom_data"]
+    assert custom["r2r.complete"] == "true", custom
+    assert json.loads(custom["r2r.end_status"])["samples"] == int(DURATION * 1000) + 1, custom
+    _assert_equals_simulate(bag)
 
 
 # -- who counts as a second controller ------------------------------------------------------

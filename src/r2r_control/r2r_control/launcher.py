@@ -371,12 +371,15 @@ def check_bag_name(bag_path: str) -> None:
 def fresh_log_dir(name: str, root: str = os.path.join("log", "runs")) -> str:
     """``root/name``, or ``root/name.2``, ``.3``, ... when that exists: two bags of one
     basename in different folders no longer write into each other's logs."""
-    path = os.path.join(root, name)
-    n = 1
-    while os.path.exists(path):
-        n += 1
-        path = os.path.join(root, f"{name}.{n}")
-    return path
+    os.makedirs(root, exist_ok=True)
+    path, n = os.path.join(root, name), 1
+    while True:
+        try:
+            os.mkdir(path)             # made here: two launchers never share one
+            return path
+        except FileExistsError:
+            n += 1
+            path = os.path.join(root, f"{name}.{n}")
 
 
 def _run_stack(latch, param_files, bag_path, overrides, mode, timeout, log_dir, env, record,

@@ -84,7 +84,7 @@ SIGNAL_TOPICS = {
 #: published when a counter changes and at the end of the run).
 DIAGNOSTIC_LABELS = {
     "plant": ("bad_commands", "ignored_commands", "resends", "late_commands", "stale_steps",
-              "dropped_samples", "web_broken") + STAMP_LABELS,
+              "dropped_samples", "web_broken", "conflicting_commands") + STAMP_LABELS,
     "observer": ("bad_measurements", "bad_internals") + STAMP_LABELS,
     "controller": ("bad_measurements", "bad_estimates", "fallback_steps", "stale_events",
                    "nonfinite_outputs", "safe_mode", "stall_events", "resume_events")

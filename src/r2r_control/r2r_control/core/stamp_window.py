@@ -19,12 +19,15 @@ anything:
 A refused stamp never moves the window.  One exception keeps a node from being locked
 out by its own loop, whose stream moved on while the node was away or behind (an
 observer back from a stall, or one that fell behind a lockstep loop that does not wait
-for it and lost samples from its queue): the window moves to refused "ahead" stamps
-(``resyncs``) when ``RESYNC_RUN`` of them in a row are one period apart each, or when two
-in a row continue each other (the same stamp, or one period apart) after
-``loop.stamp_window`` of wall time without any accepted stamp.  One stray message cannot do that; a foreign stream that mimics the
-plant's can, which is what run identity and DDS Security are for (README, "Untrusted
-input").
+for it and lost samples from its queue), or from which a stray took it (the very first
+stamp a node sees is only checked against the run's grid and end): the window moves to
+refused "ahead" or "behind" stamps (``resyncs``) when ``RESYNC_RUN`` of them in a row
+are one period apart each, or when two in a row continue each other (the same stamp, or
+one period apart) after ``loop.stamp_window`` of wall time without any accepted stamp.
+One stray message cannot move the window, and what strays take, the loop's own stream
+takes back within ``RESYNC_RUN`` samples (or two re-sends of a waiting lockstep plant).
+A foreign burst that mimics the plant's stream can move it, which is what run identity
+and DDS Security are for (README, "Untrusted input").
 """
 
 from __future__ import annotations
@@ -69,8 +72,8 @@ class StampWindow:
         self.window_s = float(window_s)
         self.newest_ns: Optional[int] = None    # newest accepted stamp
         self._newest_wall: Optional[float] = None
-        self._candidate: Optional[int] = None   # last refused "ahead" stamp
-        self._run = 0                           # refused "ahead" stamps in a row, each
+        self._candidate: Optional[int] = None   # last refused "ahead"/"behind" stamp
+        self._run = 0                           # such refused stamps in a row, each
         self.resyncs = 0                        # continuing the one before
 
     @classmethod
@@ -110,14 +113,15 @@ class StampWindow:
         self._candidate, self._run = None, 0
 
     def admit(self, stamp_ns: Optional[int], wall_s: float) -> Optional[Tuple[str, str]]:
-        """:meth:`check`, then :meth:`accept` what passes; a refused "ahead" stamp that
-        continues the previous refused one after ``loop.stamp_window`` without any
-        accepted stamp resyncs the window to it (module doc).  Returns what check did."""
+        """:meth:`check`, then :meth:`accept` what passes; refused "ahead" or "behind"
+        stamps that continue each other resync the window to them (module doc: a run of
+        ``RESYNC_RUN``, or two after ``loop.stamp_window`` without any accepted stamp).
+        Returns what check did (None after a resync)."""
         refused = self.check(stamp_ns, wall_s)
         if refused is None:
             self.accept(stamp_ns, wall_s)
             return None
-        if refused[0] == AHEAD:
+        if refused[0] in (AHEAD, BEHIND):
             cand, self._candidate = self._candidate, stamp_ns
             step = None if cand is None else stamp_ns - cand
             self._run = self._run + 1 if step == self.period_ns else 1

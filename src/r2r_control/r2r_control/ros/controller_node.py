@@ -202,6 +202,7 @@ class ControllerNode(StackNode):
                 return
             self._refuse("bad_measurements", "measurement", exc)
             self._hold(stamp)
+            self.window.accept(stamp, now)   # answered: the loop's next sample follows it
             return
         refused = self.window.admit(stamp, now)
         if refused:

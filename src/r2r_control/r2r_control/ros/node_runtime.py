@@ -470,6 +470,11 @@ class StackNode(Node):
                 return
             ranges = [(int(a), int(b)) for a, b in req["ranges"]]
             period_ns = int(req["period_ns"])
+            if any(a < 0 or b < a for a, b in ranges):
+                # (a stranger's [[0, 1e12], [1e12, 0]] summed to 2 samples, and the
+                # producer would have looked at 1e12 of them)
+                raise ValueError(f"ranges {ranges[:4]}: each must be [first, last] with "
+                                 "0 <= first <= last")
             if period_ns <= 0 or sum(b - a + 1 for a, b in ranges) > pub.depth:
                 raise ValueError(f"{len(ranges)} range(s) beyond the history of "
                                  f"{pub.depth} samples, or period {period_ns} ns")

@@ -27,7 +27,7 @@ from r2r_control import topics
 from r2r_control.core.observers import FuzzyObserver, HighGainObserver, make_observer
 from r2r_control.core.parameters import node_table
 from r2r_control.core.safety import SafetyLimits, check_measurement
-from r2r_control.core.stamp_window import StampWindow
+from r2r_control.core.stamp_window import AHEAD, StampWindow
 from r2r_control.ros.messages import (BadMessage, Diagnostics, estimate_bytes,
                                       measurement_from_msg, surfaces_from_internals,
                                       stamp_of)
@@ -116,6 +116,7 @@ class ObserverNode(StackNode):
             if self._last_est is not None and (
                     self._last_stamp is None or stamp > self._last_stamp):
                 self.pub_est.publish(estimate_bytes(stamp, self._last_est))
+            self.window.accept(stamp, now)   # the loop's next sample follows it
             return
         refused = self.window.admit(stamp, now)
         if refused:
@@ -135,8 +136,11 @@ class ObserverNode(StackNode):
         except BadMessage as exc:
             self._refuse("bad_internals", "controller internals", exc)
             return
-        refused = self.window.check(stamp, time.perf_counter())   # (of the measurements)
-        if refused:
+        # (of the measurements; surfaces ahead of them are kept: after a stall of this
+        # node they can come before their measurements, and a lockstep fuzzy observer
+        # waits for them; kept by stamp, they move nothing)
+        refused = self.window.check(stamp, time.perf_counter())
+        if refused and refused[0] != AHEAD:
             self._refuse(refused[0], "controller internals", refused[1])
             return
         self._surfaces[stamp] = surfaces

@@ -34,7 +34,7 @@ import json
 import random
 import sys
 import time
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List, Optional, Tuple
 
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
@@ -79,6 +79,8 @@ class PlantNode(StackNode):
         self.n_steps = int(round(p["loop.duration"] * p["loop.rate_hz"]))
         self.period = self.plant.config.period
         self._period_ns = self.plant.config.period_ns
+        self._applied: Dict[int, Tuple[float, float]] = {}   # lockstep: stamp -> torques
+        self._sample_bytes: Optional[Tuple[int, bytes, bytes]] = None   # the current sample
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
 
         self.pub_meas = self.create_signal_publisher(JointState, topics.MEASUREMENT,
@@ -193,13 +195,18 @@ class PlantNode(StackNode):
     # -- publishing ---------------------------------------------------------------------------
     def _publish_sample(self) -> None:
         stamp = self.plant.t_ns
-        m = self.plant.measure()
+        if self._sample_bytes is None or self._sample_bytes[0] != stamp:
+            # measured once per sample: a re-send is the same bytes (measure() draws the
+            # sensor noise: a second draw made the recorder see a conflicting sample)
+            self._sample_bytes = (stamp, measurement_bytes(self.plant.measure(), stamp),
+                                  truth_bytes(stamp, self.plant.truth()))
+        _stamp, meas_raw, truth_raw = self._sample_bytes
         drop = self.params["plant.drop_fraction"]
         if self.mode == "realtime" and drop > 0.0 and self._drop_rng.random() < drop:
             self.diag.bump("dropped_samples")      # fault injection: the sample is lost
         else:
-            self.pub_meas.publish(measurement_bytes(m, stamp))
-        self.pub_truth.publish(truth_bytes(stamp, self.plant.truth()))
+            self.pub_meas.publish(meas_raw)
+        self.pub_truth.publish(truth_raw)
         web_event = len(self.plant.events) > self._events_seen
         if web_event:
             for t, text in self.plant.events[self._events_seen:]:
@@ -280,8 +287,28 @@ class PlantNode(StackNode):
             return
         if stamp != self.plant.t_ns:
             self.diag.bump("ignored_commands")  # a duplicate or an answer to a re-sent sample
+            applied = self._applied.get(stamp)
+            if applied is not None and applied != (m_u, m_r):
+                self._conflicting_command(stamp, applied, (m_u, m_r))
             return
+        self._applied[stamp] = (m_u, m_r)
+        if len(self._applied) > 64:
+            del self._applied[next(iter(self._applied))]
         self._advance(m_u, m_r)
+
+    def _conflicting_command(self, stamp: int, applied, other) -> None:
+        """Lockstep: a second command for a sample already applied, with other torques.
+        One controller answers a sample once (a re-sent sample gets the same answer):
+        another publisher is on /r2r/command, and the first of the two was applied."""
+        self.diag.bump("conflicting_commands")
+        self.diag.publish_if_changed()
+        nodes = sorted({i.node_name for i in self.get_publishers_info_by_topic(topics.COMMAND)})
+        self.get_logger().error(
+            f"two different commands for sample t = {stamp / 1e9:.9g} s: applied "
+            f"{applied[0]:.6g} / {applied[1]:.6g} N m, then {other[0]:.6g} / {other[1]:.6g} "
+            f"N m: another publisher is on {topics.COMMAND} (publishers now: "
+            f"{', '.join(nodes) or 'none'}); conflicting_commands "
+            f"{int(self.diag.counters['conflicting_commands'])}", throttle_duration_sec=1.0)
 
     # -- real time -------------------------------------------------------------------------------
     def _tick(self) -> None:

@@ -35,8 +35,9 @@ The metadata ``custom_data`` says what the bag holds: ``r2r.complete`` (``true``
 missing), ``r2r.absent`` (JSON, topic -> samples its producer says it never published),
 ``r2r.expected_topics`` (JSON list of the signal topics the bag must hold every sample
 of), ``r2r.end_status`` (JSON, the plant's final status) and ``r2r.refused_stamps``
-(signal messages refused because their stamp is no sample time of this run: off the
-grid of ``loop.rate_hz``, or after ``loop.duration``; ``core/stamp_window.py``) and
+(signal messages refused because their stamp is no sample time of this run -- off the
+grid of ``loop.rate_hz``, or after ``loop.duration`` -- or, live, far ahead of or behind
+the measurements; ``core/stamp_window.py``) and
 ``r2r.conflicts`` (JSON, topic -> samples that came a second time with other bytes: a
 producer's re-sends are byte-identical, so that is another publisher; the bag is then
 incomplete, as it may hold the foreign message of such a sample; ``/r2r/command`` only
@@ -83,7 +84,7 @@ from r2r_control.ros.node_runtime import (QOS_LATCHED, QOS_RECORDER_STATUS,
 from r2r_control.ros.param_table import ParameterGuard, declare_table
 from r2r_control.ros.recorder_coverage import Coverage, count, summarize
 from r2r_control.ros.repair_channel import RepairChannel
-from r2r_control.ros.status import END_STATES, parse_status
+from r2r_control.ros.status import END_STATES, implausible_end, parse_status
 
 #: Deep reliable queues: the recorder must never lose a sample, even when it falls behind
 #: for a moment (a reliable KEEP_LAST writer drops what does not fit the reader's queue).
@@ -152,7 +153,7 @@ class RecorderNode(StackNode):
         # (a producer's re-sends are byte-identical) is another publisher's.  /r2r/command
         # only in lockstep: in real time the stale ramp-down repeats the last stamp
         lockstep = p["loop.mode"] == "lockstep"
-        self._crc = {t: array("I", bytes(4 * (n_steps + 1))) for t in topics.SIGNAL_TOPICS
+        self._crc = {t: array("I") for t in topics.SIGNAL_TOPICS    # grown as needed
                      if t != topics.COMMAND or lockstep}
         self.conflicts: Dict[str, int] = {t: 0 for t in self._crc}
         self._latest_sample_ns = 0
@@ -276,7 +277,7 @@ class RecorderNode(StackNode):
                             return
                         crc = zlib.crc32(raw) if crcs is not None else 0
                         if coverage.has(k):
-                            if crcs is not None and crcs[k] != crc:
+                            if crcs is not None and k < len(crcs) and crcs[k] != crc:
                                 self.conflicts[topic] += 1    # not a re-send: see _crc
                             else:
                                 self.duplicates += 1  # a re-sent (or repaired twice) sample
@@ -294,6 +295,8 @@ class RecorderNode(StackNode):
                 if signal_topic:
                     coverage.add(k)
                     if crcs is not None:
+                        if k >= len(crcs):     # (doubling, as the coverage's bytes grow)
+                            crcs.frombytes(bytes(4 * max(k + 1 - len(crcs), len(crcs), 4096)))
                         crcs[k] = crc
                     self._progress = True
                     if repair:
@@ -330,8 +333,9 @@ class RecorderNode(StackNode):
             samples = int(status.get("samples", -1))
         except (TypeError, ValueError, OverflowError):
             return                       # not a status of the plant's: nothing to act on
+        newest = self.coverage[topics.MEASUREMENT].highest * self.period_ns
         if (status.get("state") in END_STATES and self._end_status is None
-                and 0 <= samples <= self.coverage[topics.MEASUREMENT].capacity):
+                and implausible_end(status, self.params, newest) is None):
             status["samples"] = samples
             self._end_status = status
             self._end_wall = time.monotonic()
@@ -432,14 +436,16 @@ class RecorderNode(StackNode):
         lag = self._DEAD_LAG * self.params["loop.rate_hz"]
         highest = {t: self.coverage[t].highest for t in self._expected}
         lead = max(highest.values(), default=-1)
-        dead = sorted(t for t, h in highest.items() if lead - h > lag)
+        # (a topic whose producer left the graph, e.g. a killed observer, is not dead here)
+        dead = sorted(t for t, h in highest.items()
+                      if lead - h > lag and self.count_publishers(t) > 0)
         self._dead_passes = self._dead_passes + 1 if dead else 0
         if self._dead_passes < 2:
             return
         self.get_logger().warn(
             f"{', '.join(dead)}: more than {self._DEAD_LAG:g} s of samples behind the other "
-            "signal topics (a stream Fast DDS stopped delivering here, or a producer that "
-            "stopped): listening to the signal topics through a fresh participant too")
+            "signal topics while the producer is still there (a stream Fast DDS stopped "
+            "delivering here): listening to the signal topics through a fresh participant too")
         self._open_repair_channel().listen(lambda t: self._callback(t, topics.JOINT_STATE),
                                            QOS_RECORD)
 
@@ -642,7 +648,7 @@ class RecorderNode(StackNode):
             f"bag closed: {self.path} ({summary}; {self.duplicates} re-sent samples "
             f"skipped, {self.repaired} repaired of {self._asked_total} asked for, "
             f"{self.bad_messages} unreadable messages dropped, {self.refused_stamps} "
-            "samples stamped outside this run refused)"
+            "samples refused by stamp)"
             + ("" if info["complete"] else f"; INCOMPLETE: {info['reason']}"))
         return info
 

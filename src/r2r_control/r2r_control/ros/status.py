@@ -25,6 +25,31 @@ def parse_status(text: str) -> Dict[str, Any]:
     return status if isinstance(status, dict) else {"state": "unknown", "reason": text}
 
 
+def implausible_end(status: Dict[str, Any], params: Optional[Dict[str, Any]],
+                    newest_ns: Optional[int] = None) -> Optional[str]:
+    """Why an end status on ``/r2r/status`` cannot be this run's plant's, or None.
+
+    Issue 11: one stray ``{"state": "finished"}`` on the latched topic ended the
+    controller and observer mid-run, and the recorder closed a bag of the samples so far
+    as complete.  The plant's final status counts its samples: at most the run's, and
+    at least up to the newest sample this node has already taken (``newest_ns``)."""
+    try:
+        samples = int(status["samples"])
+    except (KeyError, TypeError, ValueError, OverflowError):
+        return "it gives no sample count"
+    if params:
+        rate, duration = float(params["loop.rate_hz"]), float(params["loop.duration"])
+        most = int(round(duration * rate)) + 1
+        if not 0 <= samples <= most:
+            return f"it counts {samples} samples; this run has at most {most}"
+        if newest_ns is not None and newest_ns >= 0:
+            period_ns = int(round(1e9 / rate))
+            if (samples - 1) * period_ns < newest_ns:
+                return (f"it counts {samples} samples, but the sample of t = "
+                        f"{newest_ns / 1e9:.9g} s came already")
+    return None
+
+
 class StatusFollower:
     """Subscribes to the latched ``/r2r/status``; when the run is over, calls ``on_end``
     (default: the node shuts down once its readers have acknowledged every message it
@@ -92,8 +117,20 @@ class StatusFollower:
                                               min_wait=self._grace)
 
     def _on_status(self, msg: String) -> None:
-        self.latest = parse_status(msg.data)
-        if self._ended or self.latest.get("state") not in END_STATES:
+        status = parse_status(msg.data)
+        if self._ended:
+            return
+        if status.get("state") in END_STATES:
+            window = getattr(self.node, "window", None)
+            why = implausible_end(status, getattr(self.node, "params", None),
+                                  window.newest_ns if window is not None else None)
+            if why:
+                self.node.get_logger().warn(f"ignoring an end status on {topics.STATUS} "
+                                            f"that cannot be this run's: {why}",
+                                            throttle_duration_sec=5.0)
+                return
+        self.latest = status
+        if status.get("state") not in END_STATES:
             return
         self._ended = True
         if self._before_end is not None:
