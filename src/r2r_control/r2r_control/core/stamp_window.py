@@ -79,8 +79,8 @@ class StampWindow:
     @classmethod
     def from_flat(cls, params: Mapping[str, Any]) -> "StampWindow":
         """The window of a run of ``params`` (``loop.*``)."""
-        return cls(period_ns(params), int(round(params["loop.duration"] * params["loop.rate_hz"])),
-                   params["loop.mode"] == "lockstep", params["loop.stamp_window"])
+        return cls(period_ns(params), n_steps(params), params["loop.mode"] == "lockstep",
+                   params["loop.stamp_window"])
 
     def check(self, stamp_ns: Optional[int], wall_s: float) -> Optional[Tuple[str, str]]:
         """None when ``stamp_ns`` may be a sample of this run; else (counter label,
@@ -137,6 +137,11 @@ class StampWindow:
 def period_ns(params: Mapping[str, Any]) -> int:
     """The sample period of ``params``, integer ns (as ``PlantConfig.period_ns``)."""
     return int(round(sample_period(params["loop.rate_hz"]) * 1e9))
+
+
+def n_steps(params: Mapping[str, Any]) -> int:
+    """Samples of a run of ``params`` after sample 0 (as the plant counts them)."""
+    return int(round(params["loop.duration"] * params["loop.rate_hz"]))
 
 
 def outside_run(stamp_ns: Optional[int], period: int,

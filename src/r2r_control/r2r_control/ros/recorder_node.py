@@ -77,7 +77,7 @@ from r2r_control import topics
 from r2r_control.bagio import BagError, BagWriter
 from r2r_control.core.parameters import ParameterError, node_table
 from r2r_control.core.plant import PlantConfig
-from r2r_control.core.stamp_window import StampWindow
+from r2r_control.core.stamp_window import StampWindow, n_steps
 from r2r_control.ros.node_runtime import (QOS_LATCHED, QOS_RECORDER_STATUS,
                                           QOS_STATUS_WATCH, StackNode, exit_deadline,
                                           run_node)
@@ -143,12 +143,12 @@ class RecorderNode(StackNode):
         self.repaired = 0
         self.bad_messages = 0
         self.period_ns = PlantConfig.from_flat(p).period_ns
-        n_steps = int(round(p["loop.duration"] * p["loop.rate_hz"]))
-        self._last_stamp_ns = n_steps * self.period_ns      # the run's last sample
-        self.coverage = {t: Coverage(self.period_ns, n_steps + 1) for t in topics.SIGNAL_TOPICS}
+        steps = n_steps(p)
+        self._last_stamp_ns = steps * self.period_ns      # the run's last sample
+        self.coverage = {t: Coverage(self.period_ns, steps + 1) for t in topics.SIGNAL_TOPICS}
         self.refused_stamps = 0          # signal samples stamped outside this run's samples
         self._dead_passes = 0            # watch passes in a row with a topic far behind
-        self.window = StampWindow(self.period_ns, n_steps, False, p["loop.stamp_window"])
+        self.window = StampWindow(self.period_ns, steps, False, p["loop.stamp_window"])
         # CRC-32 of each recorded sample: a second message for a sample with other bytes
         # (a producer's re-sends are byte-identical) is another publisher's.  /r2r/command
         # only in lockstep: in real time the stale ramp-down repeats the last stamp

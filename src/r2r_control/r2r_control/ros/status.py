@@ -11,6 +11,7 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from std_msgs.msg import String
 
 from r2r_control import topics
+from r2r_control.core.stamp_window import n_steps, period_ns
 from r2r_control.ros.node_runtime import QOS_LATCHED, QOS_STATUS_WATCH
 
 END_STATES = ("finished", "ended")
@@ -38,13 +39,11 @@ def implausible_end(status: Dict[str, Any], params: Optional[Dict[str, Any]],
     except (KeyError, TypeError, ValueError, OverflowError):
         return "it gives no sample count"
     if params:
-        rate, duration = float(params["loop.rate_hz"]), float(params["loop.duration"])
-        most = int(round(duration * rate)) + 1
+        most = n_steps(params) + 1
         if not 0 <= samples <= most:
             return f"it counts {samples} samples; this run has at most {most}"
         if newest_ns is not None and newest_ns >= 0:
-            period_ns = int(round(1e9 / rate))
-            if (samples - 1) * period_ns < newest_ns:
+            if (samples - 1) * period_ns(params) < newest_ns:
                 return (f"it counts {samples} samples, but the sample of t = "
                         f"{newest_ns / 1e9:.9g} s came already")
     return None
