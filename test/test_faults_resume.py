@@ -12,7 +12,8 @@ to the slack web, and the slack safe action ramped down from there: the web brok
 Checked, 5 repetitions: the controller says that it was stalled itself ("this node was
 stalled for X s", ``stall_events``) and resumes bumplessly (``resume_events``; the rule:
 ``core.safety.ResumeGuard``, ``docs/resume_after_gap.md``); its first commands after the
-stall are within one rate step of the applied torques and never saturated; from the
+stall are within one rate step of the applied torques, each of the next ones within one
+rate step of the one before (a ramp, never a step); from the
 resume until 1 s after it completed the tension never exceeds the set point + 20 %
 (60 N); the web never breaks.  Skipped, as a machine too loaded for 1 kHz real time
 (README, known limits): runs where the loop did not hold the tension before the stall,
@@ -150,7 +151,14 @@ def test_controller_sigstop_resume_is_safe(tmp_path, rep):
     assert first, "no measurement in the bag for the first commands after the resume"
     c0, applied0 = first[0]
     assert np.all(np.abs(c0 - applied0) <= TORQUE_RATE * PERIOD + 1e-9), (c0, applied0)
-    assert np.max(np.abs(cmd.effort[i0:i0 + FIRST, :2])) < LIMIT, cmd.effort[i0:i0 + FIRST]
+    # ... and each of the next ones within one rate step of the one before: the drives see
+    # a ramp, never a step (before issue 10: [20, -20] N m at once).  How soon a ramp may
+    # reach the limit depends on the torques applied when it started (zero after a long
+    # stall; 13.2 N m in a CI run whose plant had crawled through the stall, so the fifth
+    # command was at the 20 N m limit, legitimately)
+    steps = np.abs(np.diff(cmd.effort[i0:i0 + FIRST, :2], axis=0))
+    assert np.all(steps <= TORQUE_RATE * PERIOD + 1e-9), cmd.effort[i0:i0 + FIRST]
+    assert np.max(np.abs(cmd.effort[i0:i0 + FIRST, :2])) <= LIMIT, cmd.effort[i0:i0 + FIRST]
 
     # from the resume until 1 s after it completed: never above set point + 20 %.  (Later
     # on, a machine loaded by other test stacks can starve the 1 kHz loop itself --

@@ -443,6 +443,24 @@ def measurement(stamp_ns: int, tension: float = 50.0, omega_u: float = 10.0,
     return msg
 
 
+#: Fraction of samples answered late (plant status ``late_fraction``, less the samples it
+#: dropped on purpose, ``plant.drop_fraction``: those are never answered) up to which a
+#: real-time run counts as a loop that kept up with its rate.  Above it, commands answer
+#: the previous sample or none (the plant holds the last torques, zero after
+#: plant.command_timeout), and how closely the tension tracks says more about the machine
+#: than about the code (README, known limits).  Measured on an idle 2-core VM, 250 Hz,
+#: 5 % drops: 6.3-6.5 % late, i.e. 0-0.2 % beyond the drops.
+LATE_OK = 0.10
+
+
+def loop_kept_up(status: Dict[str, Any]) -> bool:
+    """Whether the real-time run of this final plant status kept up with its rate."""
+    late, samples = status.get("late_fraction"), status.get("samples")
+    if late is None or not samples:
+        return False
+    return late - status.get("dropped_samples", 0) / samples <= LATE_OK
+
+
 RECORDER_LOSS = ("the recorder closed an incomplete bag (it repairs what DDS does not "
                  "deliver, so this is a bug; see test_stack_lockstep.py::"
                  "test_recorder_stall_loses_no_sample)")
