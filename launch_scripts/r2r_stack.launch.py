@@ -19,7 +19,8 @@ It does what ``python -m r2r_control.launcher`` does (``r2r_control/launcher.py`
   ``plant.wait_for_subscribers:=2`` (the observer and the controller) and
   ``plant.wait_for_recorder:=true`` (``false`` with ``record:=false``: the plant then
   does not wait for a recorder to announce itself ready), and
-  ``recorder.bag_path:=<absolute bag path>``.
+  ``recorder.bag_path:=<absolute bag path>``, and a fresh ``loop.run_id`` for the
+  run (every node listens only to its own run: docs/run_identity.md).
 * The run ends by itself: the plant publishes the final status and exits 0, the
   recorder closes the bag and exits 0.  The launch shuts down (SIGINT to the nodes
   still running) when the plant and the recorder have both exited (the plant alone
@@ -42,6 +43,7 @@ exits 1 naming the failed node.
 
 import datetime
 import os
+import uuid
 
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
@@ -79,9 +81,9 @@ def default_bag_path(label):
 PLANT_ENDED_EARLY = 3   # the plant's exit code when the run ended early (launcher.py)
 
 
-def node_overrides(node, mode, record, bag_path):
+def node_overrides(node, mode, record, bag_path, run_id):
     """The typed parameter overrides of one node (as r2r_control.launcher.run_stack)."""
-    overrides = {'loop.mode': mode}
+    overrides = {'loop.mode': mode, 'loop.run_id': run_id}
     if mode == 'lockstep' and node != 'plant':
         overrides['use_sim_time'] = True
     if node == 'plant':
@@ -141,19 +143,20 @@ def launch_setup(context):
             raise FileExistsError(f'r2r_stack: bag {bag_path} exists already; '
                                   'choose another path (bag:=...)')
 
+    run_id = uuid.uuid4().hex[:12]   # as r2r_control.launcher.new_run_id
     names = NODES if record else NODES[:-1]
     required = {'plant', 'recorder'} if record else {'plant'}
     exited = set()
     ended = []
     entities = [LogInfo(msg=f'r2r_stack: observer {observer}, mode {mode}, parameter files '
-                            f'{scenario} {overlay}'
+                            f'{scenario} {overlay}; run id {run_id}'
                             + (f'; bag {bag_path}' if record else '; not recording'))]
     for name in names:
         node = Node(
             package=PACKAGE,
             executable=name,
             name=name,
-            parameters=[scenario, overlay, node_overrides(name, mode, record, bag_path)],
+            parameters=[scenario, overlay, node_overrides(name, mode, record, bag_path, run_id)],
             output='screen',
         )
         # The handler is registered before the process is started.

@@ -3,7 +3,9 @@ single messages with stamps no sample of the run has, while a real lockstep stac
 
 Real processes (plant, HGDOB observer, controller, recorder), the paper scenario for 6 s,
 and a test node that, once the loop is past t = 1.2 s, publishes on the loop's input
-topics:
+topics, with the loop frozen at its sample meanwhile (the plant SIGSTOPped for a fraction
+of a second: "ahead" and "behind" are then relative to the loop's own clock, not to the
+test's view of it, which lags by seconds on a loaded machine):
 
 * ``/r2r/measurement``: one stamped 2e9 s (after the run's end), one off the sample grid,
   one stamped 0 (more than ``loop.stamp_window`` behind), each a plausible sample;
@@ -21,11 +23,14 @@ A second case: one plausible measurement stamped ahead on the grid, inside the r
 loop is untouched (commands equal ``simulate()``), but the recorder cannot tell it from
 the plant's sample of that stamp, which comes later: the bag says so
 (``r2r.conflicts``, complete false, recorder exit 3) instead of passing it off as the
-run.  Telling publishers apart needs run identity or DDS Security (README).
+run.  These stacks have no run id (``loop.run_id`` empty, as for nodes started by hand);
+with one, as the launcher gives every run, such messages are another run's and ignored
+(``test_run_identity.py``).
 """
 
 import json
 import os
+import signal
 import sys
 import time
 
@@ -59,10 +64,26 @@ def _estimate(stamp_ns):
     return labeled_vector(stamp_ns, list(ESTIMATE_LABELS), [5.0] * len(ESTIMATE_LABELS))
 
 
-def _run(tmp_path, inject, overrides=None):
+def _frozen(w, stack, now_ns):
+    """Stop the plant (SIGSTOP: the lockstep loop stands still) and wait until the
+    watcher has its newest sample, so that ``now_ns()`` is the loop's clock and not a view
+    of it seconds old (a CI run on a loaded machine: the watcher 2 s behind, a message
+    meant as 3 s ahead was less than the window ahead of the loop).  Kept under 1 s of
+    the plant's liveliness lease, so that nothing counts the plant as gone."""
+    stack["plant"].signal(signal.SIGSTOP)
+    last, since = now_ns(), time.monotonic()
+    while time.monotonic() - since < 0.2:
+        time.sleep(0.02)
+        if now_ns() != last:
+            last, since = now_ns(), time.monotonic()
+
+
+def _run(tmp_path, setup, inject, overrides=None):
     """Run the stack; ``inject(watcher, now_ns)`` publishes once the loop is at INJECT_AT
-    (``now_ns()``: the newest sample time the watcher has seen).  Its publishers are made
-    then: before the start a second publisher of /r2r/command keeps the plant waiting."""
+    (``now_ns()``: the newest sample time the watcher has seen), with the loop frozen at
+    that sample (see _frozen), on the publishers ``setup(watcher)`` made and matched just
+    before (``{name: publisher}``; before the start a second publisher of /r2r/command
+    keeps the plant waiting); they have delivered everything before the run is judged."""
     bag = str(tmp_path / "bag")
     w = Watcher()
     w.subscribe(topics.MEASUREMENT, latest_only=True)
@@ -75,7 +96,14 @@ def _run(tmp_path, inject, overrides=None):
             last = w.latest(topics.MEASUREMENT)
             return last.stamp if last else -1
         w.wait_for(lambda: now_ns() >= INJECT_AT * 1e9, 120.0, f"sample time {INJECT_AT} s")
-        inject(w, now_ns)
+        pubs = setup(w)                    # (matched before the loop is frozen)
+        _frozen(w, stack, now_ns)
+        try:
+            inject(w, now_ns, pubs)
+        finally:
+            stack["plant"].signal(signal.SIGCONT)
+        for pub in pubs.values():          # delivered before the watcher goes
+            assert pub.wait_for_all_acked(Duration(seconds=30)), pub.topic_name
         codes = stack.wait(["plant", "observer", "controller", "recorder"], 180.0)
     finally:
         logs = stack.logs()
@@ -101,28 +129,28 @@ def _assert_equals_simulate(bag, groups=GROUPS):
 
 
 def test_stray_stamps_are_refused_and_the_bag_is_the_clean_run(tmp_path):
-    def inject(w, now_ns):
-        meas = w.publisher(topics.MEASUREMENT)
-        cmd = w.publisher(topics.COMMAND)
-        est = w.publisher(topics.ESTIMATE)
-        w.wait_subscribers(meas, 4)       # observer, controller, recorder, the watcher itself
-        w.wait_subscribers(cmd, 2)        # plant, recorder
-        w.wait_subscribers(est, 2)        # controller, recorder
+    def setup(w):
+        pubs = {"meas": w.publisher(topics.MEASUREMENT), "cmd": w.publisher(topics.COMMAND),
+                "est": w.publisher(topics.ESTIMATE)}
+        w.wait_subscribers(pubs["meas"], 4)   # observer, controller, recorder, the watcher
+        w.wait_subscribers(pubs["cmd"], 2)    # plant, recorder
+        w.wait_subscribers(pubs["est"], 2)    # controller, recorder
+        return pubs
+
+    def inject(w, now_ns, pubs):
+        meas, cmd, est = pubs["meas"], pubs["cmd"], pubs["est"]
         now = now_ns()
-        assert now < (DURATION - 0.5) * 1e9, "the run is nearly over: lengthen DURATION"
+        assert now < (DURATION - 3.5) * 1e9, "the run is nearly over: lengthen DURATION"
         meas.publish(measurement(FAR))
         meas.publish(measurement(now + 500_000))          # off the 1 ms grid
         meas.publish(measurement(0))                      # > 1 s behind (window 1 s)
         cmd.publish(_command(FAR, (20.0, -20.0)))
-        # ahead, by more than the recorder's lead even if delivered 2 s late
-        cmd.publish(_command(now_ns() + 3_000_000_000, (20.0, -20.0)))
+        cmd.publish(_command(now + 3_000_000_000, (20.0, -20.0)))   # 3 s ahead
         cmd.publish(_command(0, (0.0, 0.0)))              # behind: a t = 0 zero torque
         est.publish(_estimate(FAR))
-        est.publish(_estimate(now_ns() + 3_000_000_000))
-        for pub in (meas, cmd, est):      # delivered before the watcher goes
-            assert pub.wait_for_all_acked(Duration(seconds=30)), pub.topic_name
+        est.publish(_estimate(now + 3_000_000_000))
 
-    bag, codes, logs = _run(tmp_path, inject)
+    bag, codes, logs = _run(tmp_path, setup, inject)
     assert codes == {"plant": 0, "observer": 0, "controller": 0, "recorder": 0}, logs
     custom = bagio.bag_summary(bag)["custom_data"]
     status = json.loads(bagio.read_strings(bag, topics.STATUS)[-1][1])
@@ -142,13 +170,15 @@ def test_stray_stamps_are_refused_and_the_bag_is_the_clean_run(tmp_path):
 
 
 def test_plausible_foreign_measurement_leaves_the_loop_alone_and_the_bag_says_so(tmp_path):
-    def inject(w, now_ns):
+    def setup(w):
         meas = w.publisher(topics.MEASUREMENT)
         w.wait_subscribers(meas, 4)          # observer, controller, recorder, the watcher
-        meas.publish(measurement(now_ns() + 600_000_000))   # on the grid, 0.6 s ahead
-        assert meas.wait_for_all_acked(Duration(seconds=30))
+        return {"meas": meas}
 
-    bag, codes, logs = _run(tmp_path, inject)
+    def inject(w, now_ns, pubs):
+        pubs["meas"].publish(measurement(now_ns() + 600_000_000))   # on the grid, 0.6 s ahead
+
+    bag, codes, logs = _run(tmp_path, setup, inject)
     assert codes["plant"] == codes["observer"] == codes["controller"] == 0, logs
     ctrl, obs = _diag(bag, "controller"), _diag(bag, "observer")
     assert ctrl["stamps_ahead"] >= 1 and obs["stamps_ahead"] >= 1, (ctrl, obs)
@@ -176,17 +206,23 @@ def test_command_flood_in_lockstep_is_seen_and_the_bag_says_so(tmp_path):
     cannot be told from the controller by stamp: but one controller answers a sample
     once, so two different commands for one sample are counted by the plant
     (``conflicting_commands``, an error naming the publishers) and the recorder marks the
-    bag incomplete (``r2r.conflicts`` of /r2r/command, exit 3): never "run OK"."""
-    def inject(w, now_ns):
+    bag incomplete (``r2r.conflicts`` of /r2r/command, exit 3): never "run OK".  Here
+    five such commands for the sample the loop stands at (frozen: see _frozen; a 1 s
+    flood stamped with the watcher's view of the clock was refused as behind when that
+    view lagged on a loaded machine)."""
+    def setup(w):
         cmd = w.publisher(topics.COMMAND)
         w.wait_subscribers(cmd, 2)
-        end = time.monotonic() + 1.0
-        while time.monotonic() < end:
-            cmd.publish(_command(now_ns(), (20.0, -20.0)))
-            time.sleep(0.001)
-        assert cmd.wait_for_all_acked(Duration(seconds=30))
+        return {"cmd": cmd}
 
-    bag, codes, logs = _run(tmp_path, inject)
+    def inject(w, now_ns, pubs):
+        # the loop stands at this sample: each of these answers it (5: the plant's queue
+        # keeps the last 10, so the controller's own answer stays among them, if not
+        # applied already)
+        for _ in range(5):
+            pubs["cmd"].publish(_command(now_ns(), (20.0, -20.0)))
+
+    bag, codes, logs = _run(tmp_path, setup, inject)
     assert codes["plant"] == codes["observer"] == codes["controller"] == 0, logs
     plant = _diag(bag, "plant")
     custom = bagio.bag_summary(bag)["custom_data"]
@@ -207,21 +243,23 @@ def test_stray_end_status_and_repair_request_change_nothing(tmp_path):
     from std_msgs.msg import String
     from r2r_control.ros.node_runtime import QOS_STATUS
 
-    def inject(w, now_ns):
+    def setup(w):
         # the plant's own QoS (latched, a 1 s liveliness lease): every reader of it matches
         status = w.node.create_publisher(String, topics.STATUS, QOS_STATUS)
         repair = w.node.create_publisher(String, topics.REPAIR_REQUEST, 10)
         w.wait_subscribers(status, 5)           # observer, controller (2 each), recorder
         w.wait_subscribers(repair, 1)
+        return {"status": status, "repair": repair}
+
+    def inject(w, now_ns, pubs):
+        status, repair = pubs["status"], pubs["repair"]
         status.publish(String(data=json.dumps({"state": "finished", "samples": 1})))
         status.publish(String(data=json.dumps({"state": "finished"})))
         repair.publish(String(data=json.dumps({
             "id": "stranger", "topic": topics.MEASUREMENT, "ranges": [[0, 10**12], [10**12, 0]],
             "period_ns": 1_000_000})))
-        for pub in (status, repair):
-            assert pub.wait_for_all_acked(Duration(seconds=30)), pub.topic_name
 
-    bag, codes, logs = _run(tmp_path, inject, {"loop.linger_timeout": 1.0})
+    bag, codes, logs = _run(tmp_path, setup, inject, {"loop.linger_timeout": 1.0})
     assert codes == {"plant": 0, "observer": 0, "controller": 0, "recorder": 0}, logs
     assert "ignoring an end status" in logs, logs
     assert "ignored a malformed repair request" in logs, logs

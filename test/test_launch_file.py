@@ -469,6 +469,7 @@ def test_nodes_match_launcher(stubs, monkeypatch, tmp_path, observer, mode, reco
     expected = _launcher_commands(monkeypatch, tmp_path, [scenario, overlay],
                                   bag, mode, recording)
     assert sorted(expected) == sorted(expected_names)
+    run_ids = set()
     for node in nodes:
         name = node.args['name']
         assert node.args['package'] == 'r2r_control'
@@ -495,7 +496,13 @@ def test_nodes_match_launcher(stubs, monkeypatch, tmp_path, observer, mode, reco
             assert overrides['plant.wait_for_recorder'] is recording
         if name == 'recorder':
             assert overrides['recorder.bag_path'] == os.path.abspath(bag)
-        assert {k: _as_text(v) for k, v in overrides.items()} == launcher_overrides
+        # a fresh run id per run (docs/run_identity.md), the same for every node of it
+        run_ids.add(overrides['loop.run_id'])
+        assert re.fullmatch(r'[0-9a-f]{12}', overrides['loop.run_id'])
+        assert re.fullmatch(r'[0-9a-f]{12}', launcher_overrides['loop.run_id'])
+        mine = {k: _as_text(v) for k, v in overrides.items() if k != 'loop.run_id'}
+        assert mine == {k: v for k, v in launcher_overrides.items() if k != 'loop.run_id'}
+    assert len(run_ids) == 1, run_ids
 
 
 def test_default_bag_path(stubs, monkeypatch, tmp_path):

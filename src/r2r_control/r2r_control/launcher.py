@@ -46,6 +46,7 @@ import subprocess  # noqa: E402
 import sys  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
+import uuid  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
 from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence  # noqa: E402
 
@@ -163,6 +164,12 @@ class StackResult:
             head += (": " if outcome != "ENDED EARLY" else "; ") + "; ".join(rest)
         return (f"{head} in {self.wall_time:.1f} s (exit codes: {codes or 'none started'})"
                 + (f"; bag: {self.bag_path}" if self.bag_path else ""))
+
+
+def new_run_id() -> str:
+    """A fresh ``loop.run_id`` (12 hex digits): each run the launcher starts listens only
+    to its own nodes (docs/run_identity.md)."""
+    return uuid.uuid4().hex[:12]
 
 
 def node_command(node: str, param_files: Sequence[str], overrides: Dict[str, str],
@@ -389,6 +396,8 @@ def _run_stack(latch, param_files, bag_path, overrides, mode, timeout, log_dir, 
     if mode:
         common["loop.mode"] = mode
     mode = common.get("loop.mode", flat["loop.mode"])
+    if not common.get("loop.run_id", flat["loop.run_id"]):
+        common["loop.run_id"] = new_run_id()       # (an id the user gave is kept)
     duration = float(common.get("loop.duration", flat["loop.duration"]))
     rate = float(common.get("loop.rate_hz", flat["loop.rate_hz"]))
     if timeout is None:
@@ -432,7 +441,7 @@ def _run_stack(latch, param_files, bag_path, overrides, mode, timeout, log_dir, 
                                            process_group=0, preexec_fn=_ignore_sigint)
         if procs:
             log(f"started {', '.join(f'{n} (pid {p.pid})' for n, p in procs.items())}; "
-                f"logs in {log_dir}")
+                f"run id {common.get('loop.run_id') or flat['loop.run_id']}; logs in {log_dir}")
         while any(p.poll() is None for p in procs.values()):
             if latch.received:
                 stop(f"interrupted ({signal.Signals(latch.first).name}): stopping the nodes "

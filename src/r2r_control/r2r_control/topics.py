@@ -84,11 +84,12 @@ SIGNAL_TOPICS = {
 #: published when a counter changes and at the end of the run).
 DIAGNOSTIC_LABELS = {
     "plant": ("bad_commands", "ignored_commands", "resends", "late_commands", "stale_steps",
-              "dropped_samples", "web_broken", "conflicting_commands") + STAMP_LABELS,
-    "observer": ("bad_measurements", "bad_internals") + STAMP_LABELS,
+              "dropped_samples", "web_broken", "conflicting_commands") + STAMP_LABELS
+             + ("foreign_messages",),
+    "observer": ("bad_measurements", "bad_internals") + STAMP_LABELS + ("foreign_messages",),
     "controller": ("bad_measurements", "bad_estimates", "fallback_steps", "stale_events",
                    "nonfinite_outputs", "safe_mode", "stall_events", "resume_events")
-                  + STAMP_LABELS,
+                  + STAMP_LABELS + ("foreign_messages",),
 }
 
 #: Every topic a run records, with its type.

@@ -18,6 +18,7 @@ parameter YAML file they may be written nested (``web: {thickness: 5.0e-5}``).
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 
@@ -54,6 +55,8 @@ class ParamSpec:
         If true the value must be strictly greater than ``minimum``.
     choices : tuple of str
         Allowed values of a string parameter.
+    pattern : str
+        Regular expression a string parameter must match in full ("" : any string).
     runtime : bool
         Whether the parameter may change while a node runs (``ros2 param set``).
         Physical plant parameters and the loop rate are fixed for a run.
@@ -68,6 +71,7 @@ class ParamSpec:
     maximum: Optional[float] = None
     exclusive_minimum: bool = False
     choices: Tuple[str, ...] = ()
+    pattern: str = ""
     runtime: bool = False
 
     def __post_init__(self) -> None:
@@ -120,6 +124,8 @@ class ParamSpec:
                 return f"expected a string, got {type(value).__name__}"
             if self.choices and value not in self.choices:
                 return f"value {value!r} is not {self.range_text()}"
+            if self.pattern and not re.fullmatch(self.pattern, value):
+                return f"value {value!r} does not match {self.pattern!r}"
             return None
         # DOUBLE_ARRAY
         if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
@@ -237,6 +243,12 @@ LOOP_PARAMS: Tuple[ParamSpec, ...] = (
        "ahead of it than the wall time since it came plus this; in lockstep a stamp may be "
        "one period ahead. Off-grid stamps and stamps after loop.duration are always refused.",
        0.001, 3600.0, positive=True),
+    ParamSpec("loop.run_id", STRING, "", "-",
+              "Identity of the run (docs/run_identity.md): the header.frame_id of every "
+              "signal message a node publishes and, when not empty, the only one it accepts "
+              "(the others are counted as foreign_messages and ignored); one plant per ROS "
+              "domain. The launcher gives every run a fresh one; '' (nodes started by hand, "
+              "listeners of a replay): accept any run.", pattern=r"[A-Za-z0-9_-]{0,64}"),
     ParamSpec("loop.history_depth", INTEGER, 60000, "",
               "Samples each producer keeps of every signal topic it publishes, to answer the "
               "recorder's repair requests for samples DDS did not deliver (60 s at 1 kHz).",

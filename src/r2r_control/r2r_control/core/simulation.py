@@ -26,6 +26,7 @@ from .pi_controller import make_controller
 from .metrics import summarize
 from .observers import ESTIMATE_LABELS, Surfaces, make_observer
 from .plant import Measurement, Plant, PlantConfig, Truth
+from .stamp_window import n_steps
 
 MEASUREMENT_LABELS = Measurement._fields
 TRUTH_LABELS = Truth._fields
@@ -139,7 +140,7 @@ def simulate(params: Optional[Mapping[str, Any]] = None, **overrides: Any) -> Si
         if model is not None and model.params == shared.params:
             part.model = shared
 
-    n_steps = int(round(flat["loop.duration"] * flat["loop.rate_hz"]))
+    steps = n_steps(flat)
 
     surfaces: Optional[Surfaces] = None
     end_reason = None
@@ -164,7 +165,7 @@ def simulate(params: Optional[Mapping[str, Any]] = None, **overrides: Any) -> Si
         add_truth(truth_inputs())
         add_est(e)
         add_ctrl(out)
-        if k == n_steps:
+        if k == steps:
             break
         if len(meas_list) >= _CHUNK:
             for g in groups:

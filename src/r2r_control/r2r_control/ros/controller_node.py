@@ -54,7 +54,7 @@ from r2r_control.core.parameters import node_table
 from r2r_control.core.signals import PiecewiseLinear
 from r2r_control.core.safety import SafetyLimits, check_measurement
 from r2r_control.core.stamp_window import StampWindow
-from r2r_control.ros.messages import (BadMessage, Diagnostics, command_bytes,
+from r2r_control.ros.messages import (BadMessage, Diagnostics, bind_run, command_bytes,
                                       estimate_from_msg, internals_bytes, measurement_from_msg,
                                       stamp_of)
 from r2r_control.ros.node_runtime import (QOS_CONTROL, QOS_DIAGNOSTICS_WATCH, QOS_PUBLISH,
@@ -86,6 +86,7 @@ class ControllerNode(StackNode):
         super().__init__(node_name)
         self.specs = node_table("controller")
         self.params: Dict[str, Any] = declare_table(self, self.specs)
+        bind_run(self.params["loop.run_id"])
         self.guard = ParameterGuard(self, self.specs, self._on_params, self.params)
         self.smc = make_controller(self.params)      # CascadedSMC or the PI baseline
         self.lockstep = self.params["loop.mode"] == "lockstep"
@@ -188,6 +189,8 @@ class ControllerNode(StackNode):
 
     # -- inputs ---------------------------------------------------------------------------
     def _on_measurement(self, msg: bytes) -> None:
+        if self.foreign(msg, topics.MEASUREMENT):
+            return
         now = time.perf_counter()
         try:
             stamp, m = measurement_from_msg(msg)
@@ -227,6 +230,8 @@ class ControllerNode(StackNode):
         self._try_compute()
 
     def _on_estimate(self, msg: bytes) -> None:
+        if self.foreign(msg, topics.ESTIMATE):
+            return
         try:
             stamp, est = estimate_from_msg(msg)
         except BadMessage as exc:

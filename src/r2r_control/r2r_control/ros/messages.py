@@ -13,6 +13,11 @@ per message (``python -m r2r_control.bench --sections transport`` prints both). 
 buffer that does not have the expected layout, or holds a non-finite value, goes the
 slow way -- ``rclpy.serialization.deserialize_message`` and the ``*_from_msg`` checks --
 so it is refused with the same reason as before.
+
+Run identity (``loop.run_id``, ``docs/run_identity.md``): :func:`bind_run` makes every
+message this process publishes carry the run's id in ``header.frame_id``;
+:func:`foreign_run` tells a node which received messages belong to another run (any
+run's, when the id is empty).  One process, one run.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from r2r_control.cdr import JointStateCodec, joint_state_layout
 from r2r_control.core.controller import INTERNAL_LABELS, ControlOutput
 from r2r_control.core.observers import ESTIMATE_LABELS, DisturbanceEstimate, Surfaces
 from r2r_control.core.plant import Measurement, Truth, stamp_seconds
+from r2r_control.ros import run_identity
 from r2r_control.ros.node_runtime import labeled_vector, make_joint_state, stamp_to_ns
 
 
@@ -67,16 +73,18 @@ _STAMP = struct.Struct("<iI")
 
 
 class TopicCodec:
-    """Serialized ``JointState`` of one fixed layout: ``names`` and the sizes of
-    position, velocity and effort.
+    """Serialized ``JointState`` of one fixed layout: ``names``, the sizes of position,
+    velocity and effort, and the ``frame_id`` (the run id).
 
     The template is rclpy's own serialization of a message of this layout, so
     :meth:`encode` gives the bytes rclpy would send for the same message.
     """
 
-    def __init__(self, names: Sequence[str], sizes: Tuple[int, int, int]):
-        template = serialize_message(make_joint_state(
-            0, names, *([0.0] * n for n in sizes)))
+    def __init__(self, names: Sequence[str], sizes: Tuple[int, int, int],
+                 frame_id: str = ""):
+        msg = make_joint_state(0, names, *([0.0] * n for n in sizes))
+        msg.header.frame_id = frame_id
+        template = serialize_message(msg)
         codec = JointStateCodec(template, joint_state_layout(template))
         self._encode, self._unpack, self._matches = codec.encode, codec.unpack, codec.matches
 
@@ -108,11 +116,24 @@ def _from_bytes(raw: bytes) -> JointState:
         raise BadMessage(f"does not deserialize as {topics.JOINT_STATE}: {exc}") from None
 
 
-MEASUREMENT_CODEC = TopicCodec(topics.MEASUREMENT_NAMES, (3, 3, 3))
-COMMAND_CODEC = TopicCodec(topics.COMMAND_NAMES, (0, 0, 2))
-ESTIMATE_CODEC = TopicCodec(ESTIMATE_LABELS, (0, 0, len(ESTIMATE_LABELS)))
-INTERNALS_CODEC = TopicCodec(INTERNAL_LABELS, (0, 0, len(INTERNAL_LABELS)))
-TRUTH_CODEC = TopicCodec(topics.TRUTH_LABELS, (0, 0, len(topics.TRUTH_LABELS)))
+# -- run identity (r2r_control.ros.run_identity) ---------------------------------------------
+def _codecs(run_id: str) -> None:
+    global MEASUREMENT_CODEC, COMMAND_CODEC, ESTIMATE_CODEC, INTERNALS_CODEC, TRUTH_CODEC
+    MEASUREMENT_CODEC = TopicCodec(topics.MEASUREMENT_NAMES, (3, 3, 3), run_id)
+    COMMAND_CODEC = TopicCodec(topics.COMMAND_NAMES, (0, 0, 2), run_id)
+    ESTIMATE_CODEC = TopicCodec(ESTIMATE_LABELS, (0, 0, len(ESTIMATE_LABELS)), run_id)
+    INTERNALS_CODEC = TopicCodec(INTERNAL_LABELS, (0, 0, len(INTERNAL_LABELS)), run_id)
+    TRUTH_CODEC = TopicCodec(topics.TRUTH_LABELS, (0, 0, len(topics.TRUTH_LABELS)), run_id)
+
+
+def bind_run(run_id: str) -> None:
+    """Publish as run ``run_id`` (``loop.run_id``) and accept only its messages from now
+    on; ``""``: publish with an empty frame_id and accept every run's."""
+    run_identity.bind(run_id)
+    _codecs(run_id)
+
+
+_codecs("")
 
 
 # -- measurement --------------------------------------------------------------------------
@@ -246,5 +267,7 @@ class Diagnostics:
         if (not force and self._published_stamp is not None
                 and self.stamp_ns - self._published_stamp < self._interval_ns):
             return
-        self._pub.publish(labeled_vector(self.stamp_ns, self.labels, values))
+        msg = labeled_vector(self.stamp_ns, self.labels, values)
+        msg.header.frame_id = run_identity.RUN_ID
+        self._pub.publish(msg)
         self._published, self._published_stamp = values, self.stamp_ns

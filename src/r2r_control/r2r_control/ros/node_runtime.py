@@ -54,6 +54,7 @@ from std_msgs.msg import String
 from r2r_control import topics
 from r2r_control.core.parameters import ParameterError
 from r2r_control.ros import early_signals as _early_signals
+from r2r_control.ros import run_identity
 from r2r_control.ros.recorder_coverage import ranges as index_ranges
 from r2r_control.ros.param_table import report_parameter_error
 
@@ -432,6 +433,43 @@ class StackNode(Node):
                 raise ParameterNotDeclaredException("; ".join(unknown))
         super()._check_undeclared_parameters(parameter_list)
 
+    def foreign(self, raw: Any, topic: str) -> bool:
+        """Whether ``raw`` (a JointState, serialized or not) is another run's: then it is
+        counted (``foreign_messages``) and logged once per topic and run id, with the
+        publishers the graph knows for the topic (``loop.run_id``)."""
+        other = run_identity.foreign_run(raw)
+        if other is None:
+            return False
+        self.note_foreign(topic, other)
+        return True
+
+    def foreign_json(self, message: Mapping[str, Any], topic: str) -> bool:
+        """:meth:`foreign` for a decoded JSON message (its ``run_id`` field)."""
+        other = run_identity.foreign_json(message)
+        if other is None:
+            return False
+        self.note_foreign(topic, other)
+        return True
+
+    def note_foreign(self, topic: str, other: str) -> None:
+        """Count one message of run ``other`` on ``topic``; log the first of each pair."""
+        seen = self.__dict__.setdefault("_r2r_foreign", {})
+        key = (topic, other)
+        seen[key] = seen.get(key, 0) + 1
+        self.foreign_messages = getattr(self, "foreign_messages", 0) + 1
+        diag = getattr(self, "diag", None)
+        if diag is not None and "foreign_messages" in getattr(diag, "counters", {}):
+            diag.bump("foreign_messages")
+            diag.publish_if_changed()
+        if seen[key] == 1 and len(seen) <= 64:
+            nodes = sorted({("/" + i.node_name if i.node_namespace in ("", "/")
+                             else f"{i.node_namespace}/{i.node_name}")
+                            for i in self.get_publishers_info_by_topic(topic)})
+            self.get_logger().warn(
+                f"ignoring {topic} messages of run {other!r} (this run is "
+                f"{run_identity.RUN_ID!r}, loop.run_id); publishers of {topic} now: "
+                f"{', '.join(nodes) or 'none'}; counted as foreign_messages")
+
     def count_publishers(self, topic_name: str) -> int:
         """Publishers of ``topic_name`` with the stack's type for it (rclpy counts every
         publisher of the name: a std_msgs/String one on /r2r/command, which cannot even
@@ -465,6 +503,8 @@ class StackNode(Node):
     def _on_repair_request(self, msg: String) -> None:
         try:
             req = json.loads(msg.data)
+            if isinstance(req, dict) and self.foreign_json(req, topics.REPAIR_REQUEST):
+                return
             pub = self.__dict__["_r2r_history"].get(req["topic"])
             if pub is None:
                 return
@@ -495,6 +535,8 @@ class StackNode(Node):
     def _on_recorder_status(self, msg: String) -> None:
         try:
             status = json.loads(msg.data)
+            if isinstance(status, dict) and self.foreign_json(status, topics.RECORDER_STATUS):
+                return
             self._r2r_recorders[str(status["node"])] = str(status["state"])
         except (ValueError, KeyError, TypeError, AttributeError):
             return

@@ -28,7 +28,7 @@ from r2r_control.core.observers import FuzzyObserver, HighGainObserver, make_obs
 from r2r_control.core.parameters import node_table
 from r2r_control.core.safety import SafetyLimits, check_measurement
 from r2r_control.core.stamp_window import AHEAD, StampWindow
-from r2r_control.ros.messages import (BadMessage, Diagnostics, estimate_bytes,
+from r2r_control.ros.messages import (BadMessage, Diagnostics, bind_run, estimate_bytes,
                                       measurement_from_msg, surfaces_from_internals,
                                       stamp_of)
 from r2r_control.ros.node_runtime import (QOS_CONTROL, QOS_LATCHED, QOS_PUBLISH, StackNode,
@@ -46,6 +46,7 @@ class ObserverNode(StackNode):
         super().__init__(node_name)
         self.specs = node_table("observer")
         self.params: Dict[str, Any] = declare_table(self, self.specs)
+        bind_run(self.params["loop.run_id"])
         self.guard = ParameterGuard(self, self.specs, self._on_params, self.params)
         self.observer = make_observer(self.params)
         self.kind = self.params["observer.type"]
@@ -98,6 +99,8 @@ class ObserverNode(StackNode):
                                "keeping the last good state", throttle_duration_sec=1.0)
 
     def _on_measurement(self, msg: bytes) -> None:
+        if self.foreign(msg, topics.MEASUREMENT):
+            return
         now = time.perf_counter()
         try:
             stamp, m = measurement_from_msg(msg)
@@ -131,6 +134,8 @@ class ObserverNode(StackNode):
         self._try_process()
 
     def _on_internals(self, msg: bytes) -> None:
+        if self.foreign(msg, topics.INTERNALS):
+            return
         try:
             stamp, surfaces = surfaces_from_internals(msg, self.lim_u, self.lim_r)
         except BadMessage as exc:

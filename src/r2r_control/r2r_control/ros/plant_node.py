@@ -31,7 +31,9 @@ Run: ``ros2 run r2r_control plant --ros-args --params-file config/paper_scenario
 from __future__ import annotations
 
 import json
+import os
 import random
+import socket
 import sys
 import time
 from typing import Any, Dict, List, Optional, Tuple
@@ -46,12 +48,15 @@ from r2r_control import topics
 from r2r_control.core.parameters import node_table
 from r2r_control.core.plant import Plant, PlantConfig
 from r2r_control.core.signals import Sinusoid
-from r2r_control.core.stamp_window import command_refusal
-from r2r_control.ros.messages import (BadMessage, Diagnostics, command_from_msg,
+from r2r_control.core.stamp_window import command_refusal, n_steps
+from r2r_control.ros import run_identity
+from r2r_control.ros.messages import (BadMessage, Diagnostics, bind_run, command_from_msg,
                                       measurement_bytes, truth_bytes)
-from r2r_control.ros.node_runtime import (QOS_CONTROL, QOS_DIAGNOSTICS_WATCH, QOS_PUBLISH,
+from r2r_control.ros.node_runtime import (QOS_CONTROL, QOS_DIAGNOSTICS_WATCH, QOS_LATCHED,
+                                          QOS_PUBLISH,
                                           QOS_STATUS, StackNode, ns_to_stamp, run_node)
 from r2r_control.ros.param_table import ParameterGuard, declare_table
+from r2r_control.ros.status import parse_status
 
 
 def percentile(values: List[float], q: float) -> float:
@@ -72,11 +77,15 @@ class PlantNode(StackNode):
         super().__init__(node_name)
         self.specs = node_table("plant")
         self.params: Dict[str, Any] = declare_table(self, self.specs)
+        bind_run(self.params["loop.run_id"])
+        # this plant among others (one per ROS domain: see _on_other_status)
+        self.instance = f"{self.get_fully_qualified_name()}#{os.getpid()}@{socket.gethostname()}"
+        self.since = time.time()
         self.guard = ParameterGuard(self, self.specs, self._on_params, self.params)
         p = self.params
         self.plant = Plant(PlantConfig.from_flat(p))
         self.mode = p["loop.mode"]
-        self.n_steps = int(round(p["loop.duration"] * p["loop.rate_hz"]))
+        self.n_steps = n_steps(p)
         self.period = self.plant.config.period
         self._period_ns = self.plant.config.period_ns
         self._applied: Dict[int, Tuple[float, float]] = {}   # lockstep: stamp -> torques
@@ -121,6 +130,7 @@ class PlantNode(StackNode):
             f"node(s)" + (" and the recorder(s)" if p["plant.wait_for_recorder"] else "")
             + f" to hear {topics.MEASUREMENT}")
         self._start_timer = self.create_timer(0.02, self._try_start, clock=self.steady)
+        self.create_subscription(String, topics.STATUS, self._on_other_status, QOS_LATCHED)
         self._watch_timer = None
         self._tick_timer = None
         self._peer_timer = None
@@ -144,6 +154,30 @@ class PlantNode(StackNode):
         for ch, attr in (("tension", "d_T"), ("unwinder", "d_u"), ("rewinder", "d_r")):
             if any(k.startswith(f"disturbance.{ch}.") for k in changed):
                 self.plant.set_disturbance(attr, Sinusoid.from_flat(self.params, ch))
+
+    # -- one plant per ROS domain -------------------------------------------------------------
+    def _on_other_status(self, msg: String) -> None:
+        """Another plant's status (issue 11: a second plant joined a running loop and
+        re-sent its sample 0 for ever; two stacks started together waited for each other
+        until a timeout).  Of two live plants, the one running, else the one ready first,
+        goes on; the other ends at once (reason given, exit 3), and its stack with it."""
+        status = parse_status(msg.data)
+        other = status.get("plant")
+        live = ("waiting", "running")
+        if (not other or other == self.instance or self.state not in live
+                or status.get("state") not in live):
+            return
+        try:
+            since = float(status.get("since"))
+        except (TypeError, ValueError):
+            return
+        theirs = (status["state"] != "running", since, str(other))
+        if theirs < (self.state != "running", self.since, self.instance):
+            self._finish("ended", (
+                f"another plant is in this ROS domain: {other} (run "
+                f"{status.get('run_id', '')!r}, {status['state']}, ready "
+                f"{max(self.since - since, 0.0):.1f} s before this one); one plant per "
+                "domain: run a second stack with its own ROS_DOMAIN_ID"))
 
     # -- start ------------------------------------------------------------------------------
     def _ready_recorders(self) -> int:
@@ -232,7 +266,8 @@ class PlantNode(StackNode):
                   "samples": k + 1 if self._first_sample_wall is not None else 0,
                   "reason": self._end_reason or "", "mode": self.mode,
                   "loop_wall_s": loop_wall,
-                  "web": self.plant.web_state,
+                  "web": self.plant.web_state, "run_id": run_identity.RUN_ID,
+                  "plant": self.instance, "since": self.since,
                   "events": [text for _t, text in self.plant.events],
                   **{label: int(v) for label, v in self.diag.counters.items()}}
         if self.scheduling:
@@ -255,6 +290,8 @@ class PlantNode(StackNode):
         self._controller_alive = event.alive_count
 
     def _on_command(self, msg: bytes) -> None:
+        if self.foreign(msg, topics.COMMAND):
+            return
         self._command_quiet = 0.0       # a controller is there (whatever it sent)
         try:
             stamp, m_u, m_r = command_from_msg(msg)

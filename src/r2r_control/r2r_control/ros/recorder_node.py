@@ -38,7 +38,8 @@ of), ``r2r.end_status`` (JSON, the plant's final status) and ``r2r.refused_stamp
 (signal messages refused because their stamp is no sample time of this run -- off the
 grid of ``loop.rate_hz``, or after ``loop.duration`` -- or, live, far ahead of or behind
 the measurements; ``core/stamp_window.py``) and
-``r2r.conflicts`` (JSON, topic -> samples that came a second time with other bytes: a
+``r2r.foreign_messages`` (JSON, topic -> messages of another run, ``loop.run_id``: not
+recorded) and ``r2r.conflicts`` (JSON, topic -> samples that came a second time with other bytes: a
 producer's re-sends are byte-identical, so that is another publisher; the bag is then
 incomplete, as it may hold the foreign message of such a sample; ``/r2r/command`` only
 in lockstep, as in real time the stale ramp-down repeats the controller's last stamp).
@@ -78,6 +79,8 @@ from r2r_control.bagio import BagError, BagWriter
 from r2r_control.core.parameters import ParameterError, node_table
 from r2r_control.core.plant import PlantConfig
 from r2r_control.core.stamp_window import StampWindow, n_steps
+from r2r_control.ros import run_identity
+from r2r_control.ros.messages import bind_run
 from r2r_control.ros.node_runtime import (QOS_LATCHED, QOS_RECORDER_STATUS,
                                           QOS_STATUS_WATCH, StackNode, exit_deadline,
                                           run_node)
@@ -124,6 +127,7 @@ class RecorderNode(StackNode):
         super().__init__(node_name)
         self.specs = node_table("recorder")
         self.params: Dict[str, Any] = declare_table(self, self.specs)
+        bind_run(self.params["loop.run_id"])
         # run-time sets are checked against the same table as in the other nodes (without
         # it rclpy alone accepts e.g. controller.k_T2 = 0 or an eps the rate cannot use)
         self.guard = ParameterGuard(self, self.specs, None, self.params)
@@ -147,6 +151,8 @@ class RecorderNode(StackNode):
         self._last_stamp_ns = steps * self.period_ns      # the run's last sample
         self.coverage = {t: Coverage(self.period_ns, steps + 1) for t in topics.SIGNAL_TOPICS}
         self.refused_stamps = 0          # signal samples stamped outside this run's samples
+        self.foreign_by_topic: Dict[str, int] = {}   # messages of another run (loop.run_id)
+        self._plant_instance: Optional[str] = None   # the plant whose status counts
         self._dead_passes = 0            # watch passes in a row with a topic far behind
         self.window = StampWindow(self.period_ns, steps, False, p["loop.stamp_window"])
         # CRC-32 of each recorded sample: a second message for a sample with other bytes
@@ -239,10 +245,12 @@ class RecorderNode(StackNode):
 
     def _publish_recorder_status(self, state: str) -> None:
         self.pub_status.publish(String(data=json.dumps(
-            {"state": state, "bag": self.path, "node": self.node_id})))
+            {"state": state, "bag": self.path, "node": self.node_id,
+             "run_id": run_identity.RUN_ID})))
 
     def _callback(self, topic: str, msgtype: str, repair: bool = False):
-        signal_topic = msgtype == topics.JOINT_STATE and topic in topics.SIGNAL_TOPICS
+        joint_state = msgtype == topics.JOINT_STATE
+        signal_topic = joint_state and topic in topics.SIGNAL_TOPICS
         stamped = msgtype in (topics.JOINT_STATE, topics.CLOCK_TYPE)
         is_status = topic == topics.STATUS
         is_measurement = topic == topics.MEASUREMENT
@@ -255,6 +263,12 @@ class RecorderNode(StackNode):
             with self._lock:
                 writer = self.writer
                 if writer is None:
+                    return
+                if joint_state and self.foreign(raw, topic):
+                    self.foreign_by_topic[topic] = self.foreign_by_topic.get(topic, 0) + 1
+                    return                      # another run's (loop.run_id): not ours
+                if is_status and self._foreign_status(raw):
+                    self.foreign_by_topic[topic] = self.foreign_by_topic.get(topic, 0) + 1
                     return
                 if is_measurement or is_status:
                     self._meas_quiet = 0.0      # the plant is there (a re-send counts)
@@ -310,6 +324,27 @@ class RecorderNode(StackNode):
                     self._on_status(raw)
 
         return on_message
+
+    def _foreign_status(self, raw: bytes) -> bool:
+        """A /r2r/status message of another run (its ``run_id``, counted and logged), or
+        of another plant than the first one heard from (a second plant, which refuses to
+        run: see PlantNode._on_other_status).  Neither is recorded."""
+        from rclpy.serialization import deserialize_message
+        try:
+            status = parse_status(deserialize_message(raw, String).data)
+        except (TypeError, ValueError):
+            return False                 # unreadable: recorded as it came, acted on by none
+        if self.foreign_json(status, topics.STATUS):
+            return True
+        plant = status.get("plant")
+        if plant:
+            self._plant_instance = self._plant_instance or str(plant)
+            if plant != self._plant_instance:
+                self.get_logger().warn(f"not recording the status of another plant, {plant} "
+                                       f"(this bag's is {self._plant_instance})",
+                                       throttle_duration_sec=5.0)
+                return True
+        return False
 
     def _implausible(self, stamp: int, is_measurement: bool) -> bool:
         """A live signal sample whose stamp is far ahead of or behind the measurements
@@ -387,7 +422,7 @@ class RecorderNode(StackNode):
         self._done.pop(topic, None)
         self._repair.request(topic, json.dumps(
             {"id": self.node_id, "topic": topic, "ranges": chunk,
-             "period_ns": self.period_ns}))
+             "period_ns": self.period_ns, "run_id": run_identity.RUN_ID}))
         self._asked_total += count(chunk)
         self.get_logger().info(f"asking for {count(chunk)} of {count(missing)} missing "
                                f"sample(s) of {topic}", throttle_duration_sec=1.0)
@@ -627,6 +662,8 @@ class RecorderNode(StackNode):
             writer.set_custom_data("r2r.expected_topics", json.dumps(self._expected))
             writer.set_custom_data("r2r.end_status", json.dumps(info["end_status"] or {}))
             writer.set_custom_data("r2r.refused_stamps", str(self.refused_stamps))
+            writer.set_custom_data("r2r.foreign_messages", json.dumps(self.foreign_by_topic))
+            writer.set_custom_data("r2r.run_id", run_identity.RUN_ID)
             writer.set_custom_data("r2r.conflicts", json.dumps(self.conflicts))
             writer.close()
         except (OSError, BagError) as exc:
@@ -648,7 +685,8 @@ class RecorderNode(StackNode):
             f"bag closed: {self.path} ({summary}; {self.duplicates} re-sent samples "
             f"skipped, {self.repaired} repaired of {self._asked_total} asked for, "
             f"{self.bad_messages} unreadable messages dropped, {self.refused_stamps} "
-            "samples refused by stamp)"
+            f"samples refused by stamp, {sum(self.foreign_by_topic.values())} messages of "
+            "other runs ignored)"
             + ("" if info["complete"] else f"; INCOMPLETE: {info['reason']}"))
         return info
 

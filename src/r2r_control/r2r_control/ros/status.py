@@ -68,6 +68,7 @@ class StatusFollower:
                  linger: float = 5.0):
         self.node = node
         self.latest: Dict[str, Any] = {}
+        self._plant_instance: Optional[str] = None
         self._on_end = on_end
         self._before_end = before_end
         self._grace = grace
@@ -85,6 +86,22 @@ class StatusFollower:
                                      liveliness=self._on_liveliness))
         self._timer = node.create_timer(self._WATCH, self._watch,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def of_our_plant(self, status: Dict[str, Any]) -> bool:
+        """Whether ``status`` comes from the plant this node follows: the first plant
+        heard from (its ``plant`` instance id).  A second plant of the same run id, which
+        refuses to run (one plant per ROS domain), publishes 'ended' for its own stack."""
+        plant = status.get("plant")
+        if not plant:
+            return True                  # (a status without an instance: judged as before)
+        if self._plant_instance is None:
+            self._plant_instance = str(plant)
+        if plant == self._plant_instance:
+            return True
+        self.node.get_logger().warn(
+            f"ignoring the status of another plant, {plant} (this node follows "
+            f"{self._plant_instance})", throttle_duration_sec=5.0)
+        return False
 
     def _on_liveliness(self, event) -> None:
         self._plant_alive = event.alive_count
@@ -117,7 +134,9 @@ class StatusFollower:
 
     def _on_status(self, msg: String) -> None:
         status = parse_status(msg.data)
-        if self._ended:
+        if self._ended or self.node.foreign_json(status, topics.STATUS):
+            return
+        if not self.of_our_plant(status):
             return
         if status.get("state") in END_STATES:
             window = getattr(self.node, "window", None)

@@ -1,0 +1,248 @@
+"""Run identity (issue 11, ``loop.run_id``, ``docs/run_identity.md``): a stack listens to
+its own run, and one plant runs per ROS domain.
+
+Fast checks of the rule (no ROS graph): the bytes a bound process publishes carry the
+run id in ``header.frame_id``; a bound process recognises other runs' messages
+(serialized or not, JSON too), an unbound one accepts all; bad ids are refused.
+
+With real processes (plant, HGDOB observer, controller, recorder; lockstep, the paper
+scenario for 6 s, run id ``runA``):
+
+* a neighbour publishes, once the loop is at t = 1.2 s, plausible messages of another
+  run (empty frame_id, or ``other``) with the current stamp or just ahead: a 1 s flood of
+  (20, -20) N m commands, measurements on the grid 0.6 s ahead, estimates and
+  controller internals, and a finished status of run ``other``.  Without run identity the flood reached
+  the plant (``conflicting_commands``, an incomplete bag: ``test_hostile_stamps.py``)
+  and the measurement was indistinguishable from the plant's.  Now: every node exits 0,
+  the bag is complete, equal to ``simulate()`` to 1e-12, nothing conflicts, and every
+  kind is counted (``foreign_messages`` in the nodes' diagnostics, ``r2r.foreign_messages``
+  in the bag);
+* a second stack (run id ``runB``) started while the first runs: its plant refuses
+  within seconds, naming the running plant (exit 3), its nodes end with it, and the
+  first run completes with its own bag, equal to ``simulate()``;
+* a second plant alone, of the same run id, is refused the same way.
+"""
+
+import json
+import os
+import sys
+import time
+
+import numpy as np
+import pytest
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(HERE, "helpers"))
+sys.path.insert(0, os.path.join(HERE, "..", "src", "r2r_control"))
+
+from r2r_control import analysis, bagio, topics  # noqa: E402
+from r2r_control.core import parameters as P  # noqa: E402
+from r2r_control.core.simulation import simulate  # noqa: E402
+from r2r_control.ros import messages, run_identity  # noqa: E402
+from r2r_control.ros.node_runtime import labeled_vector  # noqa: E402
+
+from faults_stack import (HGDOB, NodeProcess, Watcher, measurement,  # noqa: E402
+                          node_env, start_stack)
+from stack_common import merged_params  # noqa: E402
+
+DURATION = 6.0
+INJECT_AT = 1.2   # s of sample time
+
+
+# -- the rule, without a graph ----------------------------------------------------------------
+
+@pytest.fixture
+def bound():
+    """Bind this process to run 'runA' for one test; unbound again afterwards."""
+    messages.bind_run("runA")
+    yield
+    messages.bind_run("")
+
+
+def test_published_bytes_carry_the_run_id(bound):
+    raw = messages.command_bytes(5_000_000, 1.0, -2.0)
+    assert run_identity.run_of(raw) == "runA"
+    assert messages.command_from_msg(raw) == (5_000_000, 1.0, -2.0)
+    assert run_identity.foreign_run(raw) is None
+
+
+def test_a_bound_process_tells_other_runs_apart(bound):
+    ours = messages.command_bytes(0, 0.0, 0.0)
+    messages.bind_run("runB")
+    theirs = messages.command_bytes(0, 0.0, 0.0)
+    messages.bind_run("")
+    unbound = messages.command_bytes(0, 0.0, 0.0)
+    messages.bind_run("runA")
+    assert run_identity.foreign_run(ours) is None
+    assert run_identity.foreign_run(theirs) == "runB"
+    assert run_identity.foreign_run(unbound) == ""
+    assert run_identity.foreign_run(b"\x00\x01\x00\x00" + b"\xff" * 12) == "?"   # unreadable
+    msg = labeled_vector(0, ["a"], [1.0])
+    assert run_identity.foreign_run(msg) == ""
+    msg.header.frame_id = "runA"
+    assert run_identity.foreign_run(msg) is None
+    assert run_identity.foreign_json({"state": "finished"}) == ""
+    assert run_identity.foreign_json({"state": "finished", "run_id": "runA"}) is None
+    assert run_identity.foreign_json({"run_id": "runAA"}) == "runAA"
+
+
+def test_an_unbound_process_accepts_every_run():
+    messages.bind_run("runB")
+    theirs = messages.command_bytes(0, 0.0, 0.0)
+    messages.bind_run("")
+    assert run_identity.foreign_run(theirs) is None
+    assert run_identity.foreign_json({"run_id": "runB"}) is None
+    assert messages.command_from_msg(theirs) == (0, 0.0, 0.0)    # (the slow path)
+
+
+@pytest.mark.parametrize("bad", ["has space", "a/b", "x" * 65, "ü"])
+def test_bad_run_ids_are_refused(bad):
+    with pytest.raises(P.ParameterError, match="loop.run_id"):
+        P.validate({**P.defaults(), "loop.run_id": bad})
+
+
+# -- real processes ---------------------------------------------------------------------------
+
+def _diag(bag, node):
+    d = bagio.read_bag(bag, [topics.DIAGNOSTICS[node]])[topics.DIAGNOSTICS[node]]
+    return dict(zip(d.names, d.effort[-1]))
+
+
+def _assert_equals_simulate(bag):
+    bag_run = analysis.load_run(bag, allow_incomplete=True, warn=None)
+    sim = simulate(merged_params(HGDOB, **{"loop.duration": DURATION}))
+    for group in ("measurement", "truth", "estimate", "control"):
+        a, b = getattr(bag_run, group), getattr(sim, group)
+        for col in b:
+            assert a[col].shape == b[col].shape, (group, col, a[col].shape, b[col].shape)
+            diff = float(np.max(np.abs(a[col] - b[col])))
+            assert diff <= 1e-12, f"{group}.{col} differs from simulate() by {diff:g}"
+
+
+def _stack(tmp_path, label, run_id, w=None):
+    return start_stack(node_env(), tmp_path / f"logs_{label}", param_files=HGDOB,
+                       overrides={"loop.duration": DURATION, "loop.run_id": run_id},
+                       recorders={"recorder": str(tmp_path / f"bag_{label}")},
+                       extra_subscribers=1 if w is not None else 0)
+
+
+def _sample_time(w):
+    last = w.latest(topics.MEASUREMENT)
+    return last.stamp / 1e9 if last else -1.0
+
+
+def _framed(msg, frame_id):
+    msg.header.frame_id = frame_id
+    return msg
+
+
+def test_other_runs_traffic_leaves_the_run_bit_identical(tmp_path):
+    from std_msgs.msg import String
+    from rclpy.duration import Duration
+    from r2r_control.core.controller import INTERNAL_LABELS
+    from r2r_control.core.observers import ESTIMATE_LABELS
+    from r2r_control.ros.node_runtime import QOS_STATUS
+
+    w = Watcher()
+    w.subscribe(topics.MEASUREMENT, latest_only=True)
+    stack = _stack(tmp_path, "A", "runA", w)
+    bag = str(tmp_path / "bag_A")
+    try:
+        def now_ns():
+            last = w.latest(topics.MEASUREMENT)
+            return last.stamp if last else -1
+        w.wait_for(lambda: now_ns() >= INJECT_AT * 1e9, 120.0, f"sample time {INJECT_AT} s")
+        meas, cmd = w.publisher(topics.MEASUREMENT), w.publisher(topics.COMMAND)
+        est, internals = w.publisher(topics.ESTIMATE), w.publisher(topics.INTERNALS)
+        status = w.node.create_publisher(String, topics.STATUS, QOS_STATUS)
+        w.wait_subscribers(meas, 4)       # observer, controller, recorder, the watcher itself
+        w.wait_subscribers(cmd, 2)        # plant, recorder
+        w.wait_subscribers(est, 2)        # controller, recorder
+        w.wait_subscribers(internals, 1)  # the recorder (an HGDOB observer does not listen)
+        w.wait_subscribers(status, 5)     # observer, controller (2 each), recorder
+        assert now_ns() < (DURATION - 2.0) * 1e9, "the run is nearly over: lengthen DURATION"
+        meas.publish(_framed(measurement(now_ns() + 600_000_000), "other"))  # on the grid
+        est.publish(_framed(labeled_vector(now_ns(), list(ESTIMATE_LABELS),
+                                           [5.0] * len(ESTIMATE_LABELS)), "other"))
+        internals.publish(labeled_vector(now_ns(), list(INTERNAL_LABELS),
+                                         [1.0] * len(INTERNAL_LABELS)))
+        status.publish(String(data=json.dumps({"state": "finished", "samples": 1,
+                                               "run_id": "other"})))
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:     # the flood: current stamp, no run id
+            cmd.publish(labeled_vector(now_ns(), list(topics.COMMAND_NAMES), [20.0, -20.0]))
+            time.sleep(0.001)
+        for pub in (meas, cmd, est, internals, status):
+            assert pub.wait_for_all_acked(Duration(seconds=30)), pub.topic_name
+        codes = stack.wait(["plant", "observer", "controller", "recorder"], 180.0)
+    finally:
+        logs = stack.logs()
+        stack.stop()
+        w.close()
+    assert codes == {"plant": 0, "observer": 0, "controller": 0, "recorder": 0}, logs
+    custom = bagio.bag_summary(bag)["custom_data"]
+    assert custom["r2r.complete"] == "true", custom
+    assert custom["r2r.run_id"] == "runA", custom
+    assert not any(json.loads(custom["r2r.conflicts"]).values()), custom
+    _assert_equals_simulate(bag)
+    foreign = json.loads(custom["r2r.foreign_messages"])
+    plant, ctrl, obs = (_diag(bag, n) for n in ("plant", "controller", "observer"))
+    print(f"recorder foreign {foreign}\nplant {plant}\ncontroller {ctrl}\nobserver {obs}")
+    for topic in (topics.MEASUREMENT, topics.COMMAND, topics.ESTIMATE, topics.INTERNALS,
+                  topics.STATUS):
+        assert foreign.get(topic, 0) >= 1, (topic, foreign)
+    assert plant["conflicting_commands"] == 0 and plant["foreign_messages"] >= 100, plant
+    assert ctrl["foreign_messages"] >= 2, ctrl         # the measurement and the estimate
+    assert obs["foreign_messages"] >= 1, obs           # the measurement
+    assert "ignoring /r2r/command messages of run ''" in logs, logs
+
+
+def test_a_second_stack_is_refused_within_seconds(tmp_path):
+    w = Watcher()
+    w.subscribe(topics.MEASUREMENT, latest_only=True)
+    first = _stack(tmp_path, "A", "runA", w)
+    second = None
+    try:
+        w.wait_for(lambda: _sample_time(w) >= 1.0, 120.0, "the first run at t = 1 s")
+        second = _stack(tmp_path, "B", "runB")
+        started = time.monotonic()
+        codes_b = second.wait(["plant"], 60.0)
+        refused_after = time.monotonic() - started
+        codes_b.update(second.wait(["observer", "controller", "recorder"], 60.0))
+        codes_a = first.wait(["plant", "observer", "controller", "recorder"], 180.0)
+    finally:
+        logs = first.logs() + (second.logs() if second is not None else "")
+        first.stop()
+        if second is not None:
+            second.stop()
+        w.close()
+    print(f"second stack: plant exit {codes_b['plant']} after {refused_after:.1f} s; {codes_b}")
+    assert codes_b["plant"] == 3, logs
+    assert "another plant is in this ROS domain" in second["plant"].log(), logs
+    assert refused_after < 30.0, refused_after
+    assert all(c is not None for c in codes_b.values()), codes_b
+    assert codes_a == {"plant": 0, "observer": 0, "controller": 0, "recorder": 0}, logs
+    bag = str(tmp_path / "bag_A")
+    assert bagio.bag_summary(bag)["custom_data"]["r2r.complete"] == "true"
+    _assert_equals_simulate(bag)
+
+
+def test_a_second_plant_of_the_same_run_is_refused(tmp_path):
+    w = Watcher()
+    w.subscribe(topics.MEASUREMENT, latest_only=True)
+    stack = _stack(tmp_path, "A", "runA", w)
+    try:
+        w.wait_for(lambda: _sample_time(w) >= 1.0, 120.0, "the run at t = 1 s")
+        plant2 = NodeProcess("plant", node_env(), tmp_path / "logs_plant2", param_files=HGDOB,
+                             overrides={"loop.duration": DURATION, "loop.run_id": "runA",
+                                        "plant.wait_for_recorder": False})
+        code2 = plant2.wait(60.0)
+        codes = stack.wait(["plant", "observer", "controller", "recorder"], 180.0)
+    finally:
+        logs = stack.logs()
+        stack.stop()
+        w.close()
+    assert code2 == 3, plant2.log()
+    assert "another plant is in this ROS domain" in plant2.log(), plant2.log()
+    assert codes == {"plant": 0, "observer": 0, "controller": 0, "recorder": 0}, logs
+    _assert_equals_simulate(str(tmp_path / "bag_A"))
