@@ -24,7 +24,8 @@ def paper_runs():
 
 def test_pi_baseline_tracks_and_is_beaten_by_the_observers(paper_runs):
     pi, sat, hg = (paper_runs[k].summary for k in ("pi", "smc_sat", "hgdob"))
-    print(f"\nPI tension RMS {pi['tension_rms']:.3e} N = {pi['tension_rms'] / sat['tension_rms']:.3f}"
+    print(f"\nPI tension RMS {pi['tension_rms']:.3e} N = "
+          f"{pi['tension_rms'] / sat['tension_rms']:.3f}"
           f" x SMC-sat; HGDOB = {hg['tension_rms'] / pi['tension_rms']:.4f} x PI")
     assert paper_runs["pi"].end_reason is None
     assert pi["tension_rms"] < 0.02 and pi["line_speed_rms"] < 1e-3   # a working baseline

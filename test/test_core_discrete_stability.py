@@ -6,8 +6,8 @@ parameters, their values, the bound and the rate.
 The bounds are real, not arbitrary: for each one, ``simulate()`` (with the check
 bypassed) is run just inside the bound, where the loop tracks, and just past the derived
 stability limit, where it loses the set point (torques clipped, a surface 30 to 5000 times
-larger than inside; ``-s`` prints them). The refusal sits at 0.95 of the derived SMC limit and 0.85 of the
-fuzzy one (the margins of the doc), and at the PI model's own limit.
+larger than inside; ``-s`` prints them). The refusal sits at 0.95 of the derived SMC
+limit and 0.85 of the fuzzy one (the margins of the doc), and at the PI model's own limit.
 
 Small-signal runs start at the set point (plant.initial_tension 50 N), with RK4 substeps
 of at most 0.5 ms, so the plant is the continuous one. Judged on the last second of 3 s.
@@ -219,7 +219,8 @@ def test_cascade_bound_is_real_for_the_paper_smc_sat(monkeypatch):
 def test_cascade_bound_is_real_for_gains_scaled_up_at_1khz(monkeypatch):
     """k_*2 = 940 1/s (accepted: (k_T + k_u) / rate = 1.88) and 1030 1/s (2.06) at 1 kHz,
     no switching term; measured limit 1004 1/s."""
-    gains = lambda s: {**LINEAR, **{f"controller.k_{c}2": 100.0 * s for c in "Tur"}}
+    def gains(s):
+        return {**LINEAR, **{f"controller.k_{c}2": 100.0 * s for c in "Tur"}}
     inside = run(monkeypatch, True, 1000.0, **gains(9.4))
     assert_tracks(inside)
     outside = run(monkeypatch, False, 1000.0, **gains(10.3))

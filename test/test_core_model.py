@@ -471,7 +471,9 @@ def test_slack_rolls_feel_no_tension(slack_run):
     for i in idx[5:-5:20]:
         if not d["slack"][i + 1] > 0:
             continue
-        mid = lambda c: 0.5 * (d[c][i] + d[c][i + 1])
+
+        def mid(c, i=i):
+            return 0.5 * (d[c][i] + d[c][i + 1])
         M_r = d["M_r"][i + 1]                       # torque held over i -> i+1
         w_r, r_r, J_r = mid("w_r"), mid("r_r"), mid("J_r")
         expect_r = (M_r - k["br"] * w_r - awr * r_r ** 3 * w_r ** 2) / J_r

@@ -12,7 +12,6 @@ had written but those of the pending chunk (at most 1 MiB; with the 0.2 s flush 
 170 of 2741 samples here), and its values equal ``simulate()``.
 """
 
-import os
 import shutil
 import subprocess
 import sys

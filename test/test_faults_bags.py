@@ -45,7 +45,6 @@ SIGNAL_TOPICS = (topics.MEASUREMENT, topics.TRUTH, topics.COMMAND, topics.ESTIMA
                  topics.INTERNALS)
 
 
-
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("bags_faults")

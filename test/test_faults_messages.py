@@ -112,7 +112,6 @@ def fed_nodes(tmp_path_factory):
     yield w, phases, {"controller": ctrl, "observer": obs}
 
 
-
 def _by_stamp(msgs):
     out = {}
     for m in msgs:

@@ -127,7 +127,6 @@ def observer_killed(tmp_path_factory):
            "restarted_at": restarted_at, "stack": stack, "note": note}
 
 
-
 def test_observer_killed_run_goes_on(observer_killed):
     codes = observer_killed["codes"]
     assert codes["observer"] == -9

@@ -3,15 +3,19 @@ single messages with stamps no sample of the run has, while a real lockstep stac
 
 Real processes (plant, HGDOB observer, controller, recorder), the paper scenario for 6 s,
 and a test node that, once the loop is past t = 1.2 s, publishes on the loop's input
-topics, with the loop frozen at its sample meanwhile (the plant SIGSTOPped for a fraction
-of a second: "ahead" and "behind" are then relative to the loop's own clock, not to the
+topics, with the loop frozen at its sample meanwhile (the controller SIGSTOPped for about
+a second: "ahead" and "behind" are then relative to the loop's own clock, not to the
 test's view of it, which lags by seconds on a loaded machine):
 
 * ``/r2r/measurement``: one stamped 2e9 s (after the run's end), one off the sample grid,
   one stamped 0 (more than ``loop.stamp_window`` behind), each a plausible sample;
-* ``/r2r/command``: one stamped 2e9 s, one 3 s ahead of the plant's clock, one stamped
+* ``/r2r/command``: one stamped 2e9 s, one 6 s ahead of the plant's clock, one stamped
   0 with zero torques;
-* ``/r2r/disturbance_estimate``: one stamped 2e9 s, one 3 s ahead.
+* ``/r2r/disturbance_estimate``: one stamped 2e9 s, one 6 s ahead.
+
+(6 s: the recorder, which is not in the loop, allows a lead of the window plus the wall
+time since its newest measurement, and the loop stands still while the test publishes:
+3 s were taken as plausible once the freeze had lasted 2 s on a slow VM.)
 
 Before issue 11 the first of these alone stopped the loop for good (the controller and
 observer took it as their newest sample and dropped every real one as old).  Now: the run
@@ -34,24 +38,21 @@ import signal
 import sys
 import time
 
-import numpy as np
-import pytest
-
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "helpers"))
 sys.path.insert(0, os.path.join(HERE, "..", "src", "r2r_control"))
 
-from r2r_control import analysis, bagio, topics  # noqa: E402
-from r2r_control.core.simulation import simulate  # noqa: E402
+from r2r_control import bagio, topics  # noqa: E402
 from r2r_control.ros.node_runtime import labeled_vector  # noqa: E402
 from rclpy.duration import Duration  # noqa: E402
 
-from faults_stack import HGDOB, Watcher, measurement, node_env, start_stack  # noqa: E402
-from stack_common import merged_params  # noqa: E402
+from faults_stack import (HGDOB, Watcher, assert_bag_equals_simulate,  # noqa: E402
+                          final_diagnostics, measurement, node_env, start_stack)
 
-DURATION = 6.0
+DURATION = 10.0
 INJECT_AT = 1.2         # s of sample time
 FAR = 2_000_000_000 * 1_000_000_000      # 2e9 s, in ns
+AHEAD_NS = 6_000_000_000                 # ahead of the loop, inside the run (see above)
 GROUPS = ("measurement", "truth", "estimate", "control")
 
 
@@ -65,14 +66,16 @@ def _estimate(stamp_ns):
 
 
 def _frozen(w, stack, now_ns):
-    """Stop the plant (SIGSTOP: the lockstep loop stands still) and wait until the
-    watcher has its newest sample, so that ``now_ns()`` is the loop's clock and not a view
-    of it seconds old (a CI run on a loaded machine: the watcher 2 s behind, a message
-    meant as 3 s ahead was less than the window ahead of the loop).  Kept under 1 s of
-    the plant's liveliness lease, so that nothing counts the plant as gone."""
-    stack["plant"].signal(signal.SIGSTOP)
+    """Stop the controller (SIGSTOP): the lockstep plant then waits at its sample, and
+    once the watcher's newest sample has not changed for 0.5 s, ``now_ns()`` is the
+    loop's clock, not a view of it seconds old (a CI run on a loaded machine: the watcher
+    2 s behind, and a message meant as 3 s ahead was less than the window ahead of the
+    loop; stopping the plant instead left the watcher's view 64 samples or more behind).
+    A lockstep controller has no wall-clock rule a short stop could trigger, and the
+    plant counts it gone only after loop.peer_timeout (10 s)."""
+    stack["controller"].signal(signal.SIGSTOP)
     last, since = now_ns(), time.monotonic()
-    while time.monotonic() - since < 0.2:
+    while time.monotonic() - since < 0.5:
         time.sleep(0.02)
         if now_ns() != last:
             last, since = now_ns(), time.monotonic()
@@ -101,7 +104,7 @@ def _run(tmp_path, setup, inject, overrides=None):
         try:
             inject(w, now_ns, pubs)
         finally:
-            stack["plant"].signal(signal.SIGCONT)
+            stack["controller"].signal(signal.SIGCONT)
         for pub in pubs.values():          # delivered before the watcher goes
             assert pub.wait_for_all_acked(Duration(seconds=30)), pub.topic_name
         codes = stack.wait(["plant", "observer", "controller", "recorder"], 180.0)
@@ -113,19 +116,11 @@ def _run(tmp_path, setup, inject, overrides=None):
 
 
 def _diag(bag, node):
-    d = bagio.read_bag(bag, [topics.DIAGNOSTICS[node]])[topics.DIAGNOSTICS[node]]
-    return dict(zip(d.names, d.effort[-1]))
+    return final_diagnostics(bag, node)
 
 
 def _assert_equals_simulate(bag, groups=GROUPS):
-    bag_run = analysis.load_run(bag, allow_incomplete=True, warn=None)
-    sim = simulate(merged_params(HGDOB, **{"loop.duration": DURATION}))
-    for group in groups:
-        a, b = getattr(bag_run, group), getattr(sim, group)
-        for col in b:
-            assert a[col].shape == b[col].shape, (group, col, a[col].shape, b[col].shape)
-            diff = float(np.max(np.abs(a[col] - b[col])))
-            assert diff <= 1e-12, f"{group}.{col} differs from simulate() by {diff:g}"
+    assert_bag_equals_simulate(bag, HGDOB, DURATION, groups)
 
 
 def test_stray_stamps_are_refused_and_the_bag_is_the_clean_run(tmp_path):
@@ -140,15 +135,15 @@ def test_stray_stamps_are_refused_and_the_bag_is_the_clean_run(tmp_path):
     def inject(w, now_ns, pubs):
         meas, cmd, est = pubs["meas"], pubs["cmd"], pubs["est"]
         now = now_ns()
-        assert now < (DURATION - 3.5) * 1e9, "the run is nearly over: lengthen DURATION"
+        assert now + AHEAD_NS < (DURATION - 0.5) * 1e9, "lengthen DURATION"
         meas.publish(measurement(FAR))
         meas.publish(measurement(now + 500_000))          # off the 1 ms grid
         meas.publish(measurement(0))                      # > 1 s behind (window 1 s)
         cmd.publish(_command(FAR, (20.0, -20.0)))
-        cmd.publish(_command(now + 3_000_000_000, (20.0, -20.0)))   # 3 s ahead
+        cmd.publish(_command(now + AHEAD_NS, (20.0, -20.0)))
         cmd.publish(_command(0, (0.0, 0.0)))              # behind: a t = 0 zero torque
         est.publish(_estimate(FAR))
-        est.publish(_estimate(now + 3_000_000_000))
+        est.publish(_estimate(now + AHEAD_NS))
 
     bag, codes, logs = _run(tmp_path, setup, inject)
     assert codes == {"plant": 0, "observer": 0, "controller": 0, "recorder": 0}, logs
@@ -216,9 +211,9 @@ def test_command_flood_in_lockstep_is_seen_and_the_bag_says_so(tmp_path):
         return {"cmd": cmd}
 
     def inject(w, now_ns, pubs):
-        # the loop stands at this sample: each of these answers it (5: the plant's queue
-        # keeps the last 10, so the controller's own answer stays among them, if not
-        # applied already)
+        # the plant waits at this sample (its controller is stopped): the first of these
+        # is applied, the others come after it; the controller's own answer for it comes
+        # once it is continued, and differs
         for _ in range(5):
             pubs["cmd"].publish(_command(now_ns(), (20.0, -20.0)))
 

@@ -1,6 +1,6 @@
 """The nodes' serialized-bytes path (``ros.messages.TopicCodec``) against rclpy's own
-serialization: the same bytes out (uncleared padding aside), the same values in, and every bad buffer refused with
-the reason the message path gives."""
+serialization: the same bytes out (uncleared padding aside), the same values in, and every
+bad buffer refused with the reason the message path gives."""
 
 import math
 import random

@@ -8,7 +8,7 @@ import textwrap
 
 import pytest
 
-from r2r_control.ros.recorder_coverage import ABSENT, Coverage, count, ranges
+from r2r_control.ros.recorder_coverage import Coverage, count, ranges
 
 PERIOD = 1_000_000
 

@@ -165,4 +165,3 @@ def test_missing_dask_gives_a_clear_message(tmp_path, capsys, monkeypatch):
     rc = S.main(GRID + ["--scheduler", "dask-local", "--output", str(tmp_path / "nodask")])
     err = capsys.readouterr().err
     assert rc == 2 and "needs Dask distributed" in err and "pip install" in err, err
-

@@ -509,3 +509,33 @@ def counted_messages(bag) -> Dict[str, int]:
         for conn, _t, _raw in reader.messages():
             counts[conn.topic] += 1
     return dict(counts)
+
+
+# -- judging a lockstep bag --------------------------------------------------------------------
+
+SIM_GROUPS = ("measurement", "truth", "estimate", "control")
+
+
+def final_diagnostics(bag: str, node: str) -> Dict[str, float]:
+    """``{counter: value}`` of the last ``/r2r/<node>/diagnostics`` message in ``bag``."""
+    from r2r_control import bagio, topics
+    d = bagio.read_bag(bag, [topics.DIAGNOSTICS[node]])[topics.DIAGNOSTICS[node]]
+    return dict(zip(d.names, d.effort[-1]))
+
+
+def assert_bag_equals_simulate(bag: str, param_files: Sequence[str], duration: float,
+                               groups: Sequence[str] = SIM_GROUPS) -> None:
+    """Every column of ``groups`` in ``bag`` equals ``simulate()`` of the same parameters
+    to 1e-12 (same shapes: no sample missing or extra)."""
+    import numpy as np
+    from r2r_control import analysis
+    from r2r_control.core.simulation import simulate
+    from stack_common import merged_params
+    bag_run = analysis.load_run(bag, allow_incomplete=True, warn=None)
+    sim = simulate(merged_params(param_files, **{"loop.duration": duration}))
+    for group in groups:
+        a, b = getattr(bag_run, group), getattr(sim, group)
+        for col in b:
+            assert a[col].shape == b[col].shape, (group, col, a[col].shape, b[col].shape)
+            diff = float(np.max(np.abs(a[col] - b[col])))
+            assert diff <= 1e-12, f"{group}.{col} differs from simulate() by {diff:g}"

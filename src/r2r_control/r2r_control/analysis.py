@@ -22,7 +22,6 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from . import bagio, topics
-from .core import parameters as P
 from .core.controller import INTERNAL_LABELS, ControlOutput
 from .core.metrics import summarize
 from .core.observers import ESTIMATE_LABELS

@@ -132,7 +132,8 @@ class JointStateCodec:
         self.unpack = struct.Struct(f"<4xiI{c[1]}x{npos}d{c[2]}x{nvel}d{c[3]}x{neff}d").unpack_from
         self.size = layout.end
         # Regions compared for the fast layout check (may include padding bytes).
-        self.regions = ((12, p0, self.consts[1]), (p1, v0, self.consts[2]), (v1, e0, self.consts[3]))
+        self.regions = ((12, p0, self.consts[1]), (p1, v0, self.consts[2]),
+                        (v1, e0, self.consts[3]))
         self.ranges = tuple((a, b, template[a:b]) for a, b in layout.ranges)
         # Structured dtype reading stamp and values from a block of messages of this layout.
         names, formats, offsets, columns = ["sec", "nsec"], ["<i4", "<u4"], [4, 8], []
@@ -144,7 +145,8 @@ class JointStateCodec:
                 offsets.append(start)
                 columns.append((field, col, col + count))
                 col += count
-        self.dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": self.size})
+        self.dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets,
+                               "itemsize": self.size})
         self.columns = tuple(columns)
 
     def matches(self, raw: bytes) -> bool:

@@ -32,7 +32,7 @@ import os
 import signal
 import sys
 import time
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, Optional, Sequence
 
 from .core import parameters as P
 from .core.simulation import simulate

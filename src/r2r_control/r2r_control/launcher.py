@@ -471,7 +471,8 @@ def _run_stack(latch, param_files, bag_path, overrides, mode, timeout, log_dir, 
     interrupted = bool(latch.received)
     status = end_status(bag_path) if record else None
     state, reason, failed, incomplete, interrupted = _outcome_of(codes, status, interrupted)
-    result = StackResult(bag_path if "recorder" in procs else None, codes, time.monotonic() - t0, log_dir,
+    result = StackResult(bag_path if "recorder" in procs else None, codes,
+                         time.monotonic() - t0, log_dir,
                          timed_out, failed, interrupted, latch.first, state, reason,
                          incomplete, status, timeout)
     for n, c in codes.items():

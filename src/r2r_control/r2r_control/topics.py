@@ -62,6 +62,7 @@ def repair_topic(topic: str) -> str:
     """The topic on which the producer of ``topic`` re-publishes repaired samples."""
     return f"{topic}/repair"
 
+
 JOINT_STATE = "sensor_msgs/msg/JointState"
 STRING = "std_msgs/msg/String"
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"

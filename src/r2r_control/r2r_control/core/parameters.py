@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 
 # Parameter types, named after rcl_interfaces/ParameterType.
@@ -118,7 +118,9 @@ class ParamSpec:
                 return f"expected an integer, got {type(value).__name__}"
             return self._check_number(value)
         if self.type == BOOL:
-            return None if isinstance(value, bool) else f"expected a bool, got {type(value).__name__}"
+            if isinstance(value, bool):
+                return None
+            return f"expected a bool, got {type(value).__name__}"
         if self.type == STRING:
             if not isinstance(value, str):
                 return f"expected a string, got {type(value).__name__}"
@@ -150,7 +152,8 @@ class ParamSpec:
             # PyYAML (YAML 1.1) reads 5e-05 as a string; ROS 2's parser reads a double.
             return float(value)
         if self.type == DOUBLE_ARRAY and isinstance(value, (list, tuple)):
-            return [float(v) if isinstance(v, int) and not isinstance(v, bool) else v for v in value]
+            return [float(v) if isinstance(v, int) and not isinstance(v, bool) else v
+                    for v in value]
         return value
 
 
@@ -314,7 +317,8 @@ PLANT_PARAMS: Tuple[ParamSpec, ...] = (
 )
 
 
-def _disturbance_params(channel: str, amplitude: float, unit: str, eq: str) -> Tuple[ParamSpec, ...]:
+def _disturbance_params(channel: str, amplitude: float, unit: str,
+                        eq: str) -> Tuple[ParamSpec, ...]:
     base = f"disturbance.{channel}"
     return (
         _d(f"{base}.amplitude", amplitude, unit,

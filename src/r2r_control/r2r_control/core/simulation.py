@@ -13,7 +13,6 @@ lockstep mode):
 from __future__ import annotations
 
 import json
-import math
 import os
 from dataclasses import dataclass, field
 from typing import Any, Dict, Mapping, Optional
@@ -21,7 +20,7 @@ from typing import Any, Dict, Mapping, Optional
 import numpy as np
 
 from . import parameters as P
-from .controller import INTERNAL_LABELS, ControlOutput
+from .controller import ControlOutput
 from .pi_controller import make_controller
 from .metrics import summarize
 from .observers import ESTIMATE_LABELS, Surfaces, make_observer

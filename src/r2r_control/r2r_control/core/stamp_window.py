@@ -152,9 +152,11 @@ def outside_run(stamp_ns: Optional[int], period: int,
         return OUTSIDE, "no readable stamp"
     t = stamp_ns / 1e9
     if stamp_ns < 0 or stamp_ns % period:
-        return OUTSIDE, f"stamp {t:.9g} s is not a sample time of this run (period {period / 1e9:g} s)"
+        return OUTSIDE, (f"stamp {t:.9g} s is not a sample time of this run "
+                         f"(period {period / 1e9:g} s)")
     if stamp_ns > last_ns:
-        return OUTSIDE, f"stamp {t:.9g} s is after the run's end ({last_ns / 1e9:g} s, loop.duration)"
+        return OUTSIDE, (f"stamp {t:.9g} s is after the run's end ({last_ns / 1e9:g} s, "
+                         "loop.duration)")
     return None
 
 

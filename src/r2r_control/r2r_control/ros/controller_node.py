@@ -47,7 +47,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 
 from r2r_control import topics
-from r2r_control.core.controller import CascadedSMC, SMCGains
+from r2r_control.core.controller import SMCGains
 from r2r_control.core.pi_controller import PIController, PIGains, make_controller
 from r2r_control.core.observers import ZERO_ESTIMATE
 from r2r_control.core.parameters import node_table

@@ -64,7 +64,8 @@ except ImportError:  # pragma: no cover - older rclpy
     _EventsExecutor = None
 
 __all__ = [
-    "QOS_CONTROL", "QOS_PUBLISH", "QOS_LATCHED", "QOS_STATUS", "QOS_STATUS_WATCH", "StackNode", "make_executor", "run_node",
+    "QOS_CONTROL", "QOS_PUBLISH", "QOS_LATCHED", "QOS_STATUS", "QOS_STATUS_WATCH", "StackNode",
+    "make_executor", "run_node",
     "make_joint_state", "stamp_to_ns", "ns_to_stamp", "labeled_vector", "read_labeled",
     "EVENTS_EXECUTOR_AVAILABLE",
 ]
@@ -217,6 +218,7 @@ def exit_deadline() -> ExitDeadline:
 # QoS
 # ----------------------------------------------------------------------------------------
 
+
 #: Control-loop topics (measurements, commands, estimates).  Reliable: in a lockstep loop
 #: a lost sample stalls the loop.  Volatile: a late joiner must not act on an old sample.
 #: KEEP_LAST 10: in lockstep at most one sample per topic is in flight, the extra depth
@@ -227,6 +229,7 @@ QOS_CONTROL = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=10,
 )
+
 
 #: Publishers of the recorded signal topics: same as QOS_CONTROL but a deep history, so
 #: that a recorder that falls behind for a moment (a loaded machine) still gets every
@@ -248,6 +251,7 @@ QOS_LATCHED = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=1,
 )
+
 
 def _alive_latched(lease_s: float) -> QoSProfile:
     """QOS_LATCHED with AUTOMATIC liveliness and a lease of ``lease_s`` seconds."""

@@ -21,7 +21,6 @@ import time
 from typing import Any, Dict, Optional
 
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
 
 from r2r_control import topics
 from r2r_control.core.observers import FuzzyObserver, HighGainObserver, make_observer
@@ -31,8 +30,7 @@ from r2r_control.core.stamp_window import AHEAD, StampWindow
 from r2r_control.ros.messages import (BadMessage, Diagnostics, bind_run, estimate_bytes,
                                       measurement_from_msg, surfaces_from_internals,
                                       stamp_of)
-from r2r_control.ros.node_runtime import (QOS_CONTROL, QOS_LATCHED, QOS_PUBLISH, StackNode,
-                                          run_node)
+from r2r_control.ros.node_runtime import QOS_CONTROL, QOS_PUBLISH, StackNode, run_node
 from r2r_control.ros.param_table import ParameterGuard, declare_table
 from r2r_control.ros.status import StatusFollower
 

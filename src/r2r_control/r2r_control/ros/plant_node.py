@@ -354,7 +354,8 @@ class PlantNode(StackNode):
         if self._command_stamp != self.plant.t_ns:
             self.diag.bump("late_commands")
         fresh = (self._command_wall is not None
-                 and time.perf_counter() - self._command_wall <= self.params["plant.command_timeout"])
+                 and time.perf_counter() - self._command_wall
+                 <= self.params["plant.command_timeout"])
         if fresh:
             m_u, m_r = self._command
         else:
