@@ -458,15 +458,6 @@ def test_writer_refuses_wrong_types_and_arguments(tmp_path):
     assert not (tmp_path / "z").exists()
 
 
-def test_expected_types_match_topics_module():
-    topics = pytest.importorskip("r2r_control.topics")
-    for topic, msgtype in topics.RECORDED_TOPICS.items():
-        assert bagio.EXPECTED_TYPES[topic] == msgtype, topic
-    assert bagio.EXPECTED_TYPES[topics.RUN_PARAMETERS] == topics.STRING
-    assert bagio.MEASUREMENT_NAMES == topics.MEASUREMENT_NAMES
-    assert bagio.COMMAND_NAMES == topics.COMMAND_NAMES
-
-
 # --------------------------------------------------------------------------------------
 # Reader errors
 # --------------------------------------------------------------------------------------

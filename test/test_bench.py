@@ -5,6 +5,7 @@ import math
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from r2r_control import bench
@@ -73,9 +74,17 @@ def test_floor_rk4_computes_the_plant_model():
 
 
 def test_percentile():
-    assert bench.percentile([3.0, 1.0, 2.0], 50) == 2.0
-    assert bench.percentile([1.0, 2.0], 99) == pytest.approx(1.99)
-    assert math.isnan(bench.percentile([], 50))
+    """One percentile for the benchmark and the plant's latency figures (core.metrics):
+    numpy's linear interpolation, checked against numpy itself and by hand."""
+    from r2r_control.core.metrics import percentile
+    assert bench.percentile is percentile
+    assert percentile([3.0, 1.0, 2.0], 50) == 2.0
+    assert percentile([1.0, 2.0], 99) == pytest.approx(1.99)
+    assert math.isnan(percentile([], 50))
+    values = list(np.random.default_rng(7).exponential(size=1001))
+    for q in (0, 1, 50, 99, 100):
+        assert percentile(values, q) == pytest.approx(float(np.percentile(values, q)),
+                                                      rel=1e-12)
 
 
 def test_short_benchmark_reports_every_section(tmp_path, ros_env):

@@ -107,6 +107,7 @@ from rosbags.rosbag2 import (
 from rosbags.rosbag2.metadata import parse_qos
 from rosbags.typesys import Stores, get_typestore
 
+from . import topics as _topics
 from .cdr import CDR_LE as _CDR_LE
 from .cdr import JointStateCodec as _JointStateCodec
 from .cdr import Malformed as _Malformed
@@ -152,41 +153,31 @@ STORAGE_DEFAULT = "mcap"
 
 STORAGES = ("mcap", "sqlite3")
 
-JOINT_STATE = "sensor_msgs/msg/JointState"
-CLOCK = "rosgraph_msgs/msg/Clock"
-STRING = "std_msgs/msg/String"
-PARAMETER_EVENT = "rcl_interfaces/msg/ParameterEvent"
+# Topic names and types: their one home is r2r_control.topics (no rclpy there either);
+# the names below are this module's public aliases of them.
+JOINT_STATE = _topics.JOINT_STATE
+CLOCK = _topics.CLOCK_TYPE
+STRING = _topics.STRING
+PARAMETER_EVENT = _topics.PARAMETER_EVENT_TYPE
 
-TOPIC_MEASUREMENT = "/r2r/measurement"
-TOPIC_COMMAND = "/r2r/command"
-TOPIC_DISTURBANCE_ESTIMATE = "/r2r/disturbance_estimate"
-TOPIC_TRUTH = "/r2r/truth"
-TOPIC_CONTROLLER_INTERNALS = "/r2r/controller/internals"
-TOPIC_CLOCK = "/clock"
-TOPIC_RUN_PARAMETERS = "/r2r/run_parameters"
-TOPIC_STATUS = "/r2r/status"
-TOPIC_PARAMETER_EVENTS = "/parameter_events"
+TOPIC_MEASUREMENT = _topics.MEASUREMENT
+TOPIC_COMMAND = _topics.COMMAND
+TOPIC_DISTURBANCE_ESTIMATE = _topics.ESTIMATE
+TOPIC_TRUTH = _topics.TRUTH
+TOPIC_CONTROLLER_INTERNALS = _topics.INTERNALS
+TOPIC_CLOCK = _topics.CLOCK
+TOPIC_RUN_PARAMETERS = _topics.RUN_PARAMETERS
+TOPIC_STATUS = _topics.STATUS
+TOPIC_PARAMETER_EVENTS = _topics.PARAMETER_EVENTS
 
-MEASUREMENT_NAMES = ("unwinder", "rewinder", "web")
-COMMAND_NAMES = ("unwinder", "rewinder")
+MEASUREMENT_NAMES = _topics.MEASUREMENT_NAMES
+COMMAND_NAMES = _topics.COMMAND_NAMES
 
-EXPECTED_TYPES: Dict[str, str] = {
-    TOPIC_MEASUREMENT: JOINT_STATE,
-    TOPIC_COMMAND: JOINT_STATE,
-    TOPIC_DISTURBANCE_ESTIMATE: JOINT_STATE,
-    TOPIC_TRUTH: JOINT_STATE,
-    TOPIC_CONTROLLER_INTERNALS: JOINT_STATE,
-    TOPIC_STATUS: STRING,
-    TOPIC_CLOCK: CLOCK,
-    TOPIC_RUN_PARAMETERS: STRING,
-    TOPIC_PARAMETER_EVENTS: PARAMETER_EVENT,
-    "/r2r/plant/diagnostics": JOINT_STATE,
-    "/r2r/observer/diagnostics": JOINT_STATE,
-    "/r2r/controller/diagnostics": JOINT_STATE,
-}
-"""Message type of every topic of the stack (kept equal to
-``r2r_control.topics.RECORDED_TOPICS``; checked by the tests).  A bag with another
-type on one of these topics is refused by :func:`read_bag`."""
+EXPECTED_TYPES: Dict[str, str] = {**_topics.RECORDED_TOPICS,
+                                  _topics.RUN_PARAMETERS: _topics.STRING}
+"""Message type of every topic of the stack (``r2r_control.topics.RECORDED_TOPICS`` and
+the latched run parameters).  A bag with another type on one of these topics is refused
+by :func:`read_bag`."""
 
 _READABLE_TYPES = (JOINT_STATE, CLOCK)
 

@@ -93,6 +93,8 @@ import time
 import traceback
 from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
+from .core.metrics import percentile
+
 SECTIONS = ("core", "transport", "lockstep", "realtime", "recording", "scale")
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 SIGNAL_TOPICS = ("/r2r/measurement", "/r2r/command", "/r2r/disturbance_estimate",
@@ -123,17 +125,6 @@ def _log(text: str) -> None:
 # ----------------------------------------------------------------------------------------
 # Statistics and /proc helpers
 # ----------------------------------------------------------------------------------------
-
-def percentile(values: Sequence[float], q: float) -> float:
-    """q-th percentile (0..100, linear interpolation); nan for no values."""
-    if not values:
-        return float("nan")
-    s = sorted(values)
-    pos = (len(s) - 1) * q / 100.0
-    lo = int(math.floor(pos))
-    hi = min(lo + 1, len(s) - 1)
-    return s[lo] + (s[hi] - s[lo]) * (pos - lo)
-
 
 def median(values: Sequence[float]) -> float:
     return percentile(values, 50.0)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import Any, Dict
+from typing import Any, Dict, Sequence
 
 import numpy as np
 
@@ -23,6 +23,19 @@ def json_safe(value: Any) -> Any:
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
+
+
+def percentile(values: Sequence[float], q: float) -> float:
+    """The q-th percentile (q in 0..100) of ``values`` by linear interpolation between the
+    closest ranks (numpy's default method); nan for no values.  The one percentile of the
+    project: the plant's latency figures and the benchmark's use it alike."""
+    if not len(values):
+        return float("nan")
+    s = sorted(values)
+    pos = (len(s) - 1) * q / 100.0
+    lo = int(math.floor(pos))
+    hi = min(lo + 1, len(s) - 1)
+    return s[lo] + (s[hi] - s[lo]) * (pos - lo)
 
 
 def rms(x: np.ndarray) -> float:

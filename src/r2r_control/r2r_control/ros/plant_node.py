@@ -45,6 +45,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from r2r_control import topics
+from r2r_control.core.metrics import percentile
 from r2r_control.core.parameters import node_table
 from r2r_control.core.plant import Plant, PlantConfig
 from r2r_control.core.signals import Sinusoid
@@ -57,15 +58,6 @@ from r2r_control.ros.node_runtime import (QOS_CONTROL, QOS_DIAGNOSTICS_WATCH, QO
                                           QOS_STATUS, StackNode, ns_to_stamp, run_node)
 from r2r_control.ros.param_table import ParameterGuard, declare_table
 from r2r_control.ros.status import parse_status
-
-
-def percentile(values: List[float], q: float) -> float:
-    """q-th percentile (0..100) of a list, nan if empty."""
-    if not values:
-        return float("nan")
-    s = sorted(values)
-    i = min(len(s) - 1, max(0, int(round(q / 100.0 * (len(s) - 1)))))
-    return s[i]
 
 
 class PlantNode(StackNode):
