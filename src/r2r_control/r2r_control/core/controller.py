@@ -45,7 +45,7 @@ never acts.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping, NamedTuple, Optional
+from typing import Any, Mapping, NamedTuple, Optional, Protocol
 
 from .model import R2RModel, R2RParameters
 from .observers import DisturbanceEstimate, ZERO_ESTIMATE
@@ -131,7 +131,19 @@ def saturation(s: float, phi: float) -> float:
     return 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
 
 
-class CascadedSMC:
+class Controller(Protocol):
+    """What the controller node and ``simulate()`` need of a tension controller: the
+    commands of one sample.  Implemented by :class:`CascadedSMC` (the paper's,
+    eqs. 24-40) and ``pi_controller.PIController`` (the industrial baseline);
+    ``pi_controller.make_controller`` builds the one ``controller.type`` names."""
+
+    def compute(self, m: Measurement,
+                estimate: Optional[DisturbanceEstimate] = None) -> ControlOutput:
+        """Torque commands for measurement ``m`` and disturbance estimate ``estimate``
+        (None: no compensation)."""
+
+
+class CascadedSMC(Controller):
     """Cascaded sliding-mode tension and speed controller.
 
     Parameters

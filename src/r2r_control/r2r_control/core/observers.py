@@ -48,7 +48,7 @@ from __future__ import annotations
 
 import math
 from operator import mul
-from typing import Any, Mapping, NamedTuple, Optional, Sequence, Tuple
+from typing import Any, Mapping, NamedTuple, Optional, Protocol, Sequence, Tuple
 
 import numpy as np
 
@@ -78,7 +78,23 @@ class Surfaces(NamedTuple):
     saturated_r: bool = False
 
 
-class NullObserver:
+class Observer(Protocol):
+    """What the controller and the observer node need of a disturbance observer: the
+    estimates (d_T, d_u, d_r) of eqs. 1 and 6-7 at each sample.  ``kind`` is the
+    ``observer.type`` it implements; :func:`make_observer` builds one."""
+
+    kind: str
+
+    def reset(self) -> None:
+        """Forget every state: the next :meth:`update` starts the observer afresh."""
+
+    def update(self, m: Measurement, surfaces: Optional[Surfaces] = None) -> DisturbanceEstimate:
+        """The estimate at the sample of measurement ``m``; ``surfaces`` are the
+        controller's sliding surfaces of the sample before (the fuzzy observer's
+        adaptation input, eqs. 57-60; the others ignore them)."""
+
+
+class NullObserver(Observer):
     """No compensation: the estimate is always zero (eqs. 38-40)."""
 
     kind = "none"
@@ -90,7 +106,7 @@ class NullObserver:
         return ZERO_ESTIMATE
 
 
-class HighGainObserver:
+class HighGainObserver(Observer):
     """HGDOB with auxiliary variables (eqs. 53-56), exactly discretised.
 
     Parameters
@@ -172,7 +188,7 @@ class HighGainObserver:
         return self._d
 
 
-class FuzzyObserver:
+class FuzzyObserver(Observer):
     """Adaptive fuzzy disturbance observer (eqs. 73-79) with projection.
 
     Parameters
@@ -271,7 +287,7 @@ class FuzzyObserver:
         return DisturbanceEstimate(*out)
 
 
-def make_observer(params: Mapping[str, Any], kind: Optional[str] = None):
+def make_observer(params: Mapping[str, Any], kind: Optional[str] = None) -> Observer:
     """Build the observer selected by ``observer.type`` (or ``kind``) from flat parameters."""
     kind = kind or params["observer.type"]
     period = sample_period(params["loop.rate_hz"])

@@ -32,7 +32,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Mapping, Optional
 
-from .controller import ControlOutput
+from .controller import CascadedSMC, ControlOutput, Controller
 from .model import R2RModel, R2RParameters
 from .observers import DisturbanceEstimate
 from .plant import Measurement, sample_period
@@ -56,7 +56,7 @@ class PIGains:
                    params[g + "kp_speed"], params[g + "ki_speed"])
 
 
-class PIController:
+class PIController(Controller):
     """Cascaded PI tension/speed control with feed-forward and anti-windup.
 
     Same interface as :class:`~r2r_control.core.controller.CascadedSMC`: ``compute(m,
@@ -161,10 +161,8 @@ class PIController:
                              dW_rd, T_ref, v_ref, M_u_raw, M_r_raw, safe)
 
 
-def make_controller(params: Mapping[str, Any]):
+def make_controller(params: Mapping[str, Any]) -> Controller:
     """The controller selected by ``controller.type``: the cascaded SMC or the PI baseline."""
-    from .controller import CascadedSMC
-
     kind = params.get("controller.type", "smc")
     if kind == "pi":
         return PIController.from_flat(params)

@@ -85,6 +85,7 @@ class SafetySupervisor:
         self.reset()
 
     def reset(self) -> None:
+        """Back to the start of a run: not armed, no safe action latched."""
         self.armed = False           # the web has carried tension
         self.low_since: Optional[float] = None
         self.reason: Optional[str] = None    # latched reason of the safe action
