@@ -21,6 +21,7 @@ scenario for 6 s, run id ``runA``):
 * a second stack (run id ``runB``) started while the first runs: its plant refuses
   within seconds, naming the running plant (exit 3), its nodes end with it, and the
   first run completes with its own bag, equal to ``simulate()``;
+* two stacks started together: one runs, the other's plant ends at once;
 * a second plant alone, of the same run id, is refused the same way;
 * in real time (250 Hz), other runs' traffic and stray stamps of the run's own id leave
   the loop the run's own: every torque applied is one its controller sent.
@@ -313,3 +314,28 @@ def test_realtime_loop_ignores_other_runs_and_stray_stamps(tmp_path):
         assert node["foreign_messages"] >= 50, node
         assert node["stamps_outside_run"] >= 2 and node["stamps_behind"] >= 1, node
     assert int(custom["r2r.refused_stamps"]) >= 6, custom
+
+
+def test_two_stacks_started_together_one_runs(tmp_path):
+    """Issue 11: two stacks started together waited for each other ("2 publishers of
+    /r2r/command ... not starting") until the launcher's timeout.  Now the plant ready
+    second ends at once, its stack with it, and the other run completes on its own."""
+    stacks = {}
+    try:
+        for label in ("A", "B"):
+            stacks[label] = _stack(tmp_path, label, f"run{label}")
+        codes = {label: s.wait(["plant", "observer", "controller", "recorder"], 240.0)
+                 for label, s in stacks.items()}
+    finally:
+        logs = "".join(s.logs() for s in stacks.values())
+        for s in stacks.values():
+            s.stop()
+    plants = {label: c["plant"] for label, c in codes.items()}
+    print(f"plants' exit codes: {plants}")
+    assert sorted(plants.values()) == [0, 3], (codes, logs)
+    loser = next(label for label, c in plants.items() if c == 3)
+    winner = "B" if loser == "A" else "A"
+    assert "another plant is in this ROS domain" in stacks[loser]["plant"].log(), logs
+    assert codes[winner] == {"plant": 0, "observer": 0, "controller": 0, "recorder": 0}, logs
+    assert all(c is not None for c in codes[loser].values()), codes
+    _assert_equals_simulate(str(tmp_path / f"bag_{winner}"))
