@@ -38,3 +38,16 @@ def test_flake8_finds_what_it_should(tmp_path):
     assert proc.returncode == 1, proc.stdout + proc.stderr
     assert "F401 'os' imported but unused" in proc.stdout, proc.stdout
     assert "F821 undefined name 'undefined_name'" in proc.stdout, proc.stdout
+
+
+def test_broad_excepts_say_what_they_guard():
+    """Issue 12: no ``except Exception`` / ``except BaseException`` / bare ``except:`` in
+    the package without a comment on its line naming what it guards."""
+    broad = ("except Exception", "except BaseException", "except:")
+    found = []
+    for path in sorted((REPO / "src" / "r2r_control" / "r2r_control").rglob("*.py")):
+        for n, line in enumerate(path.read_text().splitlines(), 1):
+            code = line.split("#", 1)[0]
+            if any(code.strip().startswith(b) for b in broad) and "#" not in line:
+                found.append(f"{path.relative_to(REPO)}:{n}: {line.strip()}")
+    assert not found, "\n".join(found)

@@ -770,7 +770,7 @@ class BagWriter:
                     self._writer.write(self._connections[TOPIC_RUN_PARAMETERS], 0, data)
                     self._count += 1
                 self._writer.close()
-            except BaseException:
+            except BaseException:  # also KeyboardInterrupt: abort, then re-raise it
                 try:
                     self._writer.abort()
                 finally:
@@ -1637,7 +1637,7 @@ def recover_bag(path: PathLike, *, keep_original: bool = True) -> Dict[str, Any]
             + (f"; {chunks_ok} chunks read, {chunks_bad} damaged, {torn} torn bytes at the end" if scans else ""),
         )
         writer.close()
-    except BaseException as exc:
+    except BaseException as exc:  # also KeyboardInterrupt: no half-written output left
         try:
             writer.abort()
         except Exception:  # noqa: BLE001 - e.g. no space left for the abort either

@@ -112,7 +112,7 @@ def _from_bytes(raw: bytes) -> JointState:
         return raw
     try:
         return deserialize_message(raw, JointState)
-    except Exception as exc:
+    except Exception as exc:  # rclpy raises plain exceptions of several types for bad CDR
         raise BadMessage(f"does not deserialize as {topics.JOINT_STATE}: {exc}") from None
 
 
