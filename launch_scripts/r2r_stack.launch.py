@@ -143,7 +143,7 @@ def launch_setup(context):
             raise FileExistsError(f'r2r_stack: bag {bag_path} exists already; '
                                   'choose another path (bag:=...)')
 
-    run_id = uuid.uuid4().hex[:12]   # as r2r_control.launcher.new_run_id
+    run_id = 'r' + uuid.uuid4().hex[:11]   # as r2r_control.launcher.new_run_id
     names = NODES if record else NODES[:-1]
     required = {'plant', 'recorder'} if record else {'plant'}
     exited = set()

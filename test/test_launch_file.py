@@ -498,8 +498,8 @@ def test_nodes_match_launcher(stubs, monkeypatch, tmp_path, observer, mode, reco
             assert overrides['recorder.bag_path'] == os.path.abspath(bag)
         # a fresh run id per run (docs/run_identity.md), the same for every node of it
         run_ids.add(overrides['loop.run_id'])
-        assert re.fullmatch(r'[0-9a-f]{12}', overrides['loop.run_id'])
-        assert re.fullmatch(r'[0-9a-f]{12}', launcher_overrides['loop.run_id'])
+        assert re.fullmatch(r'r[0-9a-f]{11}', overrides['loop.run_id'])
+        assert re.fullmatch(r'r[0-9a-f]{11}', launcher_overrides['loop.run_id'])
         mine = {k: _as_text(v) for k, v in overrides.items() if k != 'loop.run_id'}
         assert mine == {k: v for k, v in launcher_overrides.items() if k != 'loop.run_id'}
     assert len(run_ids) == 1, run_ids

@@ -96,7 +96,26 @@ def test_an_unbound_process_accepts_every_run():
     assert messages.command_from_msg(theirs) == (0, 0.0, 0.0)    # (the slow path)
 
 
-@pytest.mark.parametrize("bad", ["has space", "a/b", "x" * 65, "ü"])
+def test_which_of_two_plants_goes_on():
+    from r2r_control.ros.status import other_plant_wins, plant_key
+
+    def st(state, since, plant="p"):
+        return {"state": state, "since": since, "plant": plant}
+    assert other_plant_wins(st("running", 5.0), st("waiting", 1.0))    # running first
+    assert not other_plant_wins(st("waiting", 1.0), st("running", 5.0))
+    assert other_plant_wins(st("waiting", 1.0), st("waiting", 2.0))    # then started first
+    assert not other_plant_wins(st("waiting", 2.0), st("waiting", 1.0))
+    assert other_plant_wins(st("waiting", 1.0, "a"), st("waiting", 1.0, "b"))   # then the id
+    assert other_plant_wins(st("running", 9.0), None)      # own plant not heard: running wins
+    assert not other_plant_wins(st("waiting", 0.0), None)  # a waiting one may still yield
+    assert not other_plant_wins(st("finished", 0.0), st("waiting", 1.0))   # not live
+    assert not other_plant_wins({"state": "running"}, st("waiting", 1.0))  # no instance
+    for bad in (10 ** 400, float("nan"), float("-inf"), "x", None):    # no usable start
+        assert plant_key(st("running", bad)) is None
+        assert not other_plant_wins(st("running", bad), st("waiting", 1.0))
+
+
+@pytest.mark.parametrize("bad", ["has space", "a/b", "x" * 65, "ü", "1abc"])
 def test_bad_run_ids_are_refused(bad):
     with pytest.raises(P.ParameterError, match="loop.run_id"):
         P.validate({**P.defaults(), "loop.run_id": bad})
@@ -245,8 +264,8 @@ RT_RATE = 250.0   # Hz (as test_faults_stack's real-time tests: Python keeps up 
 
 
 def test_realtime_loop_ignores_other_runs_and_stray_stamps(tmp_path):
-    """Real time (250 Hz, 4 s, run id ``runA``): from t = 1.5 s a neighbour sends 0.5 s of
-    (20, -20) N m commands without a run id, measurements of run ``other``, and, with
+    """Real time (250 Hz, 6 s, run id ``runA``): from t = 1.5 s a neighbour sends 0.5 s of
+    (20, -20) N m commands without a run id and measurements of run ``other``, then, with
     the run's own id, stray stamps (after the run's end, off the grid, more than
     ``loop.stamp_window`` behind) on the measurement, command and estimate topics.  The
     loop is the run's own: every torque the plant applied is one the run's controller
@@ -259,7 +278,7 @@ def test_realtime_loop_ignores_other_runs_and_stray_stamps(tmp_path):
     w.subscribe(topics.MEASUREMENT, latest_only=True)
     bag = str(tmp_path / "bag")
     stack = start_stack(node_env(), tmp_path / "logs", param_files=HGDOB, mode="realtime",
-                        overrides={"loop.duration": 4.0, "loop.rate_hz": RT_RATE,
+                        overrides={"loop.duration": 6.0, "loop.rate_hz": RT_RATE,
                                    "loop.run_id": "runA"},
                         recorders={"recorder": bag}, extra_subscribers=1)
     try:
@@ -270,20 +289,24 @@ def test_realtime_loop_ignores_other_runs_and_stray_stamps(tmp_path):
         w.wait_subscribers(meas, 4)
         w.wait_subscribers(cmd, 2)
         w.wait_subscribers(est, 2)
-        far = 2_000_000_000 * 1_000_000_000
-        now = w.latest(topics.MEASUREMENT).stamp
-        for stamp in (far, now + period // 2, 0):          # the run's id, stray stamps
-            meas.publish(_framed(measurement(stamp), "runA"))
-            cmd.publish(_framed(labeled_vector(stamp, list(topics.COMMAND_NAMES),
-                                               [20.0, -20.0]), "runA"))
-            est.publish(_framed(labeled_vector(stamp, list(ESTIMATE_LABELS),
-                                               [5.0] * len(ESTIMATE_LABELS)), "runA"))
         end = time.monotonic() + 0.5
         while time.monotonic() < end:                      # other runs, current stamps
             now = w.latest(topics.MEASUREMENT).stamp
             cmd.publish(labeled_vector(now, list(topics.COMMAND_NAMES), [20.0, -20.0]))
             meas.publish(_framed(measurement(now + period), "other"))
             time.sleep(0.002)
+        # then, spaced out (a reader keeps its last 10 unread messages: in the flood a
+        # stray could be pushed out before it was read), stray stamps of the run's own id
+        time.sleep(0.2)
+        far = 2_000_000_000 * 1_000_000_000
+        now = w.latest(topics.MEASUREMENT).stamp
+        for stamp in (far, now + period // 2, 0):
+            meas.publish(_framed(measurement(stamp), "runA"))
+            cmd.publish(_framed(labeled_vector(stamp, list(topics.COMMAND_NAMES),
+                                               [20.0, -20.0]), "runA"))
+            est.publish(_framed(labeled_vector(stamp, list(ESTIMATE_LABELS),
+                                               [5.0] * len(ESTIMATE_LABELS)), "runA"))
+            time.sleep(0.05)
         for pub in (meas, cmd, est):
             assert pub.wait_for_all_acked(Duration(seconds=30)), pub.topic_name
         codes = stack.wait(["plant", "observer", "controller", "recorder"], 120.0)
@@ -307,11 +330,12 @@ def test_realtime_loop_ignores_other_runs_and_stray_stamps(tmp_path):
     plant, ctrl, obs = (_diag(bag, n) for n in ("plant", "controller", "observer"))
     print(f"recorder foreign {foreign}, refused stamps {custom['r2r.refused_stamps']}\n"
           f"plant {plant}\ncontroller {ctrl}\nobserver {obs}")
-    assert foreign.get(topics.COMMAND, 0) >= 50 and foreign.get(topics.MEASUREMENT, 0) >= 50
-    assert plant["foreign_messages"] >= 50, plant
+    # (of about 250 each: a busy reader keeps only its last 10 unread messages)
+    assert foreign.get(topics.COMMAND, 0) >= 10 and foreign.get(topics.MEASUREMENT, 0) >= 10
+    assert plant["foreign_messages"] >= 10, plant
     assert plant["stamps_outside_run"] >= 2 and plant["stamps_behind"] >= 1, plant
     for node in (ctrl, obs):
-        assert node["foreign_messages"] >= 50, node
+        assert node["foreign_messages"] >= 10, node
         assert node["stamps_outside_run"] >= 2 and node["stamps_behind"] >= 1, node
     assert int(custom["r2r.refused_stamps"]) >= 6, custom
 

@@ -131,14 +131,14 @@ def test_metadata_complete(run, contents):
 def test_run_parameters_equal_merged_yaml(run):
     """``read_run_parameters`` (the /r2r/run_parameters message) equals the merged
     parameter files plus what the launcher set: ``loop.duration`` (our override),
-    ``recorder.bag_path`` and a fresh ``loop.run_id`` (12 hex digits, also in the bag's
+    ``recorder.bag_path`` and a fresh ``loop.run_id`` (r and 11 hex digits, also in the bag's
     metadata)."""
     from r2r_control.core.parameters import load_parameter_files
     stored = bagio.read_run_parameters(run.bag)
     merged = load_parameter_files(run.files)
     merged["loop.duration"] = DURATION
     merged["recorder.bag_path"] = os.path.abspath(run.bag)
-    assert re.fullmatch(r"[0-9a-f]{12}", stored["loop.run_id"]), stored["loop.run_id"]
+    assert re.fullmatch(r"r[0-9a-f]{11}", stored["loop.run_id"]), stored["loop.run_id"]
     assert bagio.bag_summary(run.bag)["custom_data"]["r2r.run_id"] == stored["loop.run_id"]
     merged["loop.run_id"] = stored["loop.run_id"]
     assert set(stored) == set(merged)

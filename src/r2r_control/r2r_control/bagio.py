@@ -7,7 +7,7 @@ that ``ros2 bag info/play`` understands, and bags recorded with
 ``ros2 bag record`` can be read here.  Tested with ``rosbags==0.11.9``.
 
 Message conventions (all topics ``sensor_msgs/msg/JointState`` stamped with the
-sample time in ``header.stamp``, ``header.frame_id = ""``):
+sample time in ``header.stamp``, the run id ``loop.run_id`` in ``header.frame_id``):
 
 ``/r2r/measurement``
     name = ``["unwinder", "rewinder", "web"]``;

@@ -167,9 +167,11 @@ class StackResult:
 
 
 def new_run_id() -> str:
-    """A fresh ``loop.run_id`` (12 hex digits): each run the launcher starts listens only
-    to its own nodes (docs/run_identity.md)."""
-    return uuid.uuid4().hex[:12]
+    """A fresh ``loop.run_id``, ``r`` and 11 hex digits: each run the launcher starts
+    listens only to its own nodes (docs/run_identity.md).  (The letter first: rcl reads an
+    unquoted ``-p`` value such as ``123456789012`` or ``1234e5678901`` as a number, and
+    0.7 % of 12 bare hex digits are one.)"""
+    return "r" + uuid.uuid4().hex[:11]
 
 
 def node_command(node: str, param_files: Sequence[str], overrides: Dict[str, str],

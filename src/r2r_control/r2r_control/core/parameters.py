@@ -251,7 +251,9 @@ LOOP_PARAMS: Tuple[ParamSpec, ...] = (
               "signal message a node publishes and, when not empty, the only one it accepts "
               "(the others are counted as foreign_messages and ignored); one plant per ROS "
               "domain. The launcher gives every run a fresh one; '' (nodes started by hand, "
-              "listeners of a replay): accept any run.", pattern=r"[A-Za-z0-9_-]{0,64}"),
+              "listeners of a replay): accept any run. A letter or '_' first (an unquoted "
+              "-p value of digits is read as a number).",
+              pattern=r"([A-Za-z_][A-Za-z0-9_-]{0,63})?"),
     ParamSpec("loop.history_depth", INTEGER, 60000, "",
               "Samples each producer keeps of every signal topic it publishes, to answer the "
               "recorder's repair requests for samples DDS did not deliver (60 s at 1 kHz).",

@@ -458,14 +458,19 @@ class StackNode(Node):
     def note_foreign(self, topic: str, other: str) -> None:
         """Count one message of run ``other`` on ``topic``; log the first of each pair."""
         seen = self.__dict__.setdefault("_r2r_foreign", {})
+        other = other if len(other) <= 64 else other[:61] + "..."
         key = (topic, other)
-        seen[key] = seen.get(key, 0) + 1
+        first = key not in seen
+        if first and len(seen) < 64:         # (a flood of ids grows nothing)
+            seen[key] = 0
+        if key in seen:
+            seen[key] += 1
         self.foreign_messages = getattr(self, "foreign_messages", 0) + 1
         diag = getattr(self, "diag", None)
         if diag is not None and "foreign_messages" in getattr(diag, "counters", {}):
             diag.bump("foreign_messages")
             diag.publish_if_changed()
-        if seen[key] == 1 and len(seen) <= 64:
+        if first and key in seen:
             nodes = sorted({("/" + i.node_name if i.node_namespace in ("", "/")
                              else f"{i.node_namespace}/{i.node_name}")
                             for i in self.get_publishers_info_by_topic(topic)})

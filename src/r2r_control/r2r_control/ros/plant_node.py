@@ -57,7 +57,7 @@ from r2r_control.ros.node_runtime import (QOS_CONTROL, QOS_DIAGNOSTICS_WATCH, QO
                                           QOS_PUBLISH,
                                           QOS_STATUS, StackNode, ns_to_stamp, run_node)
 from r2r_control.ros.param_table import ParameterGuard, declare_table
-from r2r_control.ros.status import parse_status
+from r2r_control.ros.status import LIVE_STATES, other_plant_wins, parse_status
 
 
 class PlantNode(StackNode):
@@ -115,6 +115,7 @@ class PlantNode(StackNode):
         self._command_quiet = 0.0           # s of own running time without a command
         self._peer_tick: Optional[float] = None
         self._waiting_logged = time.monotonic() - 8.0   # first word after 2 s
+        self._status_msg: Optional[String] = None
         self._publish_status()
         self.get_logger().info(
             f"plant ready: {self.mode} at {p['loop.rate_hz']:g} Hz for {p['loop.duration']:g} s "
@@ -123,6 +124,7 @@ class PlantNode(StackNode):
             + f" to hear {topics.MEASUREMENT}")
         self._start_timer = self.create_timer(0.02, self._try_start, clock=self.steady)
         self.create_subscription(String, topics.STATUS, self._on_other_status, QOS_LATCHED)
+        self._beacon_timer = self.create_timer(1.0, self._beacon, clock=self.steady)
         self._watch_timer = None
         self._tick_timer = None
         self._peer_timer = None
@@ -151,25 +153,23 @@ class PlantNode(StackNode):
     def _on_other_status(self, msg: String) -> None:
         """Another plant's status (issue 11: a second plant joined a running loop and
         re-sent its sample 0 for ever; two stacks started together waited for each other
-        until a timeout).  Of two live plants, the one running, else the one ready first,
+        until a timeout).  Of two live plants, the one running, else the one started first,
         goes on; the other ends at once (reason given, exit 3), and its stack with it."""
         status = parse_status(msg.data)
         other = status.get("plant")
-        live = ("waiting", "running")
-        if (not other or other == self.instance or self.state not in live
-                or status.get("state") not in live):
+        if other == self.instance or self.state not in LIVE_STATES:
             return
-        try:
-            since = float(status.get("since"))
-        except (TypeError, ValueError):
-            return
-        theirs = (status["state"] != "running", since, str(other))
-        if theirs < (self.state != "running", self.since, self.instance):
+        mine = {"plant": self.instance, "state": self.state, "since": self.since}
+        if other_plant_wins(status, mine):
+            since = float(status["since"])
             self._finish("ended", (
                 f"another plant is in this ROS domain: {other} (run "
-                f"{status.get('run_id', '')!r}, {status['state']}, ready "
+                f"{status.get('run_id', '')!r}, {status['state']}, started "
                 f"{max(self.since - since, 0.0):.1f} s before this one); one plant per "
-                "domain: run a second stack with its own ROS_DOMAIN_ID"))
+                "domain: run a second stack with its own ROS_DOMAIN_ID"),
+                # its latched 'ended' stays up a while: nodes of its stack that start
+                # after it (a recorder 0.5 s later, in a test) still hear it and end
+                stay=min(5.0, self.params["loop.linger_timeout"]))
 
     # -- start ------------------------------------------------------------------------------
     def _ready_recorders(self) -> int:
@@ -199,6 +199,14 @@ class PlantNode(StackNode):
             return
         commanders = self.count_publishers(topics.COMMAND)
         if need > 0 and commanders < 1:
+            return
+        if self.count_publishers(topics.STATUS) > 1:
+            # another plant (or a replay) publishes a status: its subscribers and its
+            # controller would count as ours; _on_other_status settles which plant runs
+            self.get_logger().warn(
+                f"{self.count_publishers(topics.STATUS)} publishers of {topics.STATUS}: "
+                "another plant is in this ROS domain; not starting while it is there",
+                throttle_duration_sec=5.0)
             return
         if commanders > 1:
             # a stray controller in the same ROS domain would silently join the loop
@@ -266,7 +274,16 @@ class PlantNode(StackNode):
             status["scheduling"] = self.scheduling
         if self.mode == "realtime" and self.state in ("finished", "ended"):
             status.update(self.realtime_report())
-        self.pub_status.publish(String(data=json.dumps(status)))
+        self._status_msg = String(data=json.dumps(status))
+        self.pub_status.publish(self._status_msg)
+
+    def _beacon(self) -> None:
+        """While waiting or running, the last status again, the same bytes, once a second:
+        the latched copy alone reached a second plant only seconds late or not at all in a
+        CI run on a loaded VM (the two stacks then waited for each other); the recorder
+        and the nodes skip a repeat."""
+        if self.state in ("waiting", "running") and self._status_msg is not None:
+            self.pub_status.publish(self._status_msg)
 
     def realtime_report(self) -> Dict[str, Any]:
         """Achieved rate, late-command fraction and state-to-command latency (real time)."""
@@ -405,7 +422,7 @@ class PlantNode(StackNode):
 
     # -- end ------------------------------------------------------------------------------------
     def _finish(self, state: str, reason: Optional[str],
-                linger: Optional[float] = None) -> None:
+                linger: Optional[float] = None, stay: Optional[float] = None) -> None:
         if self.state in ("finished", "ended"):
             return
         self.state = state
@@ -432,7 +449,7 @@ class PlantNode(StackNode):
         self.shutdown_when_delivered(
             3 if early else 0, f"run ended: {reason}" if early else "",
             max_wait=self.params["loop.linger_timeout"] if linger is None else linger,
-            min_wait=0.0 if reason == "interrupted" else 0.2)
+            min_wait=stay if stay is not None else (0.0 if reason == "interrupted" else 0.2))
 
 
 def main(args=None) -> int:

@@ -87,7 +87,8 @@ from r2r_control.ros.node_runtime import (QOS_LATCHED, QOS_RECORDER_STATUS,
 from r2r_control.ros.param_table import ParameterGuard, declare_table
 from r2r_control.ros.recorder_coverage import Coverage, count, summarize
 from r2r_control.ros.repair_channel import RepairChannel
-from r2r_control.ros.status import END_STATES, implausible_end, parse_status
+from r2r_control.ros.status import (END_STATES, LIVE_STATES, implausible_end,
+                                   other_plant_wins, parse_status)
 
 #: Deep reliable queues: the recorder must never lose a sample, even when it falls behind
 #: for a moment (a reliable KEEP_LAST writer drops what does not fit the reader's queue).
@@ -153,6 +154,8 @@ class RecorderNode(StackNode):
         self.refused_stamps = 0          # signal samples stamped outside this run's samples
         self.foreign_by_topic: Dict[str, int] = {}   # messages of another run (loop.run_id)
         self._plant_instance: Optional[str] = None   # the plant whose status counts
+        self._plant_status: Optional[Dict[str, Any]] = None   # its latest status
+        self._yield_reason = ""          # another plant goes on here: see _yield_if_it_wins
         self._dead_passes = 0            # watch passes in a row with a topic far behind
         self.window = StampWindow(self.period_ns, steps, False, p["loop.stamp_window"])
         # CRC-32 of each recorded sample: a second message for a sample with other bytes
@@ -332,19 +335,35 @@ class RecorderNode(StackNode):
         from rclpy.serialization import deserialize_message
         try:
             status = parse_status(deserialize_message(raw, String).data)
-        except (TypeError, ValueError):
-            return False                 # unreadable: recorded as it came, acted on by none
+        except Exception:  # rclpy raises RMWError (a RuntimeError) for bytes not a String
+            self.bad_messages += 1       # unreadable: not recorded, acted on by none
+            return True
         if self.foreign_json(status, topics.STATUS):
+            self._yield_if_it_wins(status)
             return True
         plant = status.get("plant")
         if plant:
-            self._plant_instance = self._plant_instance or str(plant)
-            if plant != self._plant_instance:
+            if self._plant_instance is None and status.get("state") in LIVE_STATES:
+                self._plant_instance = str(plant)      # (a live plant: see StatusFollower)
+            if self._plant_instance is not None and plant != self._plant_instance:
                 self.get_logger().warn(f"not recording the status of another plant, {plant} "
                                        f"(this bag's is {self._plant_instance})",
                                        throttle_duration_sec=5.0)
+                self._yield_if_it_wins(status)
                 return True
+            self._plant_status = status
         return False
+
+    def _yield_if_it_wins(self, status: Dict[str, Any]) -> None:
+        """Another plant goes on in this ROS domain rather than this run's (the rule of
+        ``status.other_plant_wins``): the run cannot happen here, and this recorder ends
+        (bag incomplete, exit 3; by the watch), as its plant does: the plant's own end
+        status does not always reach a recorder that starts after it."""
+        own = self._plant_status if self._plant_instance is not None else None
+        if not self._yield_reason and other_plant_wins(status, own):
+            self._yield_reason = (f"another plant is in this ROS domain: {status.get('plant')} "
+                                  f"(run {status.get('run_id', '')!r}, {status.get('state')}); "
+                                  "one plant per domain")
 
     def _implausible(self, stamp: int, is_measurement: bool) -> bool:
         """A live signal sample whose stamp is far ahead of or behind the measurements
@@ -508,6 +527,11 @@ class RecorderNode(StackNode):
             return
         if self._write_error is not None:
             self._fail_write(self._write_error)
+            return
+        if self._yield_reason:
+            self._incomplete_reason = self._yield_reason
+            self.get_logger().error(f"{self._yield_reason}: ending")
+            self._finish(3)
             return
         if self._plant_heard:
             self._meas_quiet += dt

@@ -68,6 +68,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import json
 import math
 import signal
 import struct
@@ -308,6 +309,27 @@ def _stamp_ns(raw: bytes) -> Optional[int]:
     return sec * 1_000_000_000 + nsec
 
 
+def _without_instance(raw: bytes) -> bytes:
+    """A serialized ``/r2r/status`` without the plant's instance id and start time (a
+    live plant would take the replayed one for a second plant of its domain and end:
+    docs/run_identity.md); anything else as it is."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from std_msgs.msg import String
+
+    from r2r_control.ros.status import parse_status
+
+    try:
+        text = deserialize_message(raw, String).data
+    except Exception:  # noqa: BLE001 - rclpy's RMWError: not a String, published as it is
+        return raw
+    status = parse_status(text)
+    if "plant" not in status and "since" not in status:
+        return raw
+    status.pop("plant", None)
+    status.pop("since", None)
+    return serialize_message(String(data=json.dumps(status)))
+
+
 def _is_end_status(raw: bytes) -> bool:
     """Whether a serialized ``/r2r/status`` says the run is over."""
     from rclpy.serialization import deserialize_message
@@ -418,6 +440,8 @@ def replay(node, plan: Plan, args) -> Tuple[int, Dict[str, int], float]:
                     time.sleep(delay)
             data = bytes(raw)
             topic = conn.topic
+            if topic == topics.STATUS:
+                data = _without_instance(data)
             if topic == topics.STATUS and _is_end_status(data):
                 held_back.append(data)
                 continue

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import json
+import math
 import time
-from typing import Any, Callable, Dict, Optional
+from typing import Any, Callable, Dict, Optional, Tuple
 
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
@@ -24,6 +25,38 @@ def parse_status(text: str) -> Dict[str, Any]:
     except ValueError:
         return {"state": "unknown", "reason": text}
     return status if isinstance(status, dict) else {"state": "unknown", "reason": text}
+
+
+LIVE_STATES = ("waiting", "running")
+
+
+def plant_key(status: Dict[str, Any]) -> Optional[Tuple[bool, float, str]]:
+    """The order of two live plants in one ROS domain (docs/run_identity.md): the running
+    one first, then the one started first (``since``), then the lower instance id; None
+    for a status that is not a live plant's (or has no usable start time)."""
+    plant = status.get("plant")
+    if not plant or status.get("state") not in LIVE_STATES:
+        return None
+    try:
+        since = float(status.get("since"))
+    except (TypeError, ValueError, OverflowError):   # (a 400-digit integer overflows)
+        return None
+    if not math.isfinite(since):
+        return None
+    return (status["state"] != "running", since, str(plant))
+
+
+def other_plant_wins(other: Dict[str, Any], own: Optional[Dict[str, Any]]) -> bool:
+    """Whether the plant of status ``other`` (another run's, or another plant of this
+    run) goes on rather than this node's plant, whose latest status is ``own`` (None: not
+    heard yet; then only a running plant wins: a waiting one may still yield)."""
+    theirs = plant_key(other)
+    if theirs is None:
+        return False
+    if own is None or not own.get("plant"):
+        return other.get("state") == "running"
+    mine = plant_key(own)
+    return mine is not None and theirs < mine
 
 
 def implausible_end(status: Dict[str, Any], params: Optional[Dict[str, Any]],
@@ -88,13 +121,16 @@ class StatusFollower:
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def of_our_plant(self, status: Dict[str, Any]) -> bool:
-        """Whether ``status`` comes from the plant this node follows: the first plant
-        heard from (its ``plant`` instance id).  A second plant of the same run id, which
-        refuses to run (one plant per ROS domain), publishes 'ended' for its own stack."""
+        """Whether ``status`` comes from the plant this node follows: the first live
+        (waiting or running) plant heard from (its ``plant`` instance id).  A second
+        plant of the same run id, which refuses to run (one plant per ROS domain),
+        publishes 'ended' for its own stack."""
         plant = status.get("plant")
         if not plant:
             return True                  # (a status without an instance: judged as before)
         if self._plant_instance is None:
+            if status.get("state") not in ("waiting", "running"):
+                return True              # a lingering end status: judged, not followed
             self._plant_instance = str(plant)
         if plant == self._plant_instance:
             return True
@@ -102,6 +138,19 @@ class StatusFollower:
             f"ignoring the status of another plant, {plant} (this node follows "
             f"{self._plant_instance})", throttle_duration_sec=5.0)
         return False
+
+    def _yield_to(self, status: Dict[str, Any]) -> None:
+        """Another plant goes on in this ROS domain, not ours: end (exit 3), as our plant
+        does (its own end status does not always reach a node that starts after it)."""
+        self._ended = True
+        self.node.get_logger().error(
+            f"another plant is in this ROS domain: {status.get('plant')} (run "
+            f"{status.get('run_id', '')!r}, {status.get('state')}); one plant per domain: "
+            "ending (run a second stack with its own ROS_DOMAIN_ID)")
+        if self._before_end is not None:
+            self._before_end()
+        self.node.shutdown_when_delivered(3, "another plant is in this ROS domain",
+                                          max_wait=self._linger, min_wait=self._grace)
 
     def _on_liveliness(self, event) -> None:
         self._plant_alive = event.alive_count
@@ -134,9 +183,12 @@ class StatusFollower:
 
     def _on_status(self, msg: String) -> None:
         status = parse_status(msg.data)
-        if self._ended or self.node.foreign_json(status, topics.STATUS):
+        if self._ended:
             return
-        if not self.of_our_plant(status):
+        if self.node.foreign_json(status, topics.STATUS) or not self.of_our_plant(status):
+            own = self.latest if self._plant_instance is not None else None
+            if other_plant_wins(status, own):
+                self._yield_to(status)
             return
         if status.get("state") in END_STATES:
             window = getattr(self.node, "window", None)
