@@ -45,7 +45,7 @@ never acts.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping, NamedTuple, Optional, Protocol
+from typing import Any, Mapping, NamedTuple, Optional, Protocol, Tuple
 
 from .model import R2RModel, R2RParameters
 from .observers import DisturbanceEstimate, ZERO_ESTIMATE
@@ -137,6 +137,10 @@ class Controller(Protocol):
     eqs. 24-40) and ``pi_controller.PIController`` (the industrial baseline);
     ``pi_controller.make_controller`` builds the one ``controller.type`` names."""
 
+    #: The torques (M_u, M_r) of the last command: what a node holds when it cannot
+    #: compute, and where the safe action's ramp to zero starts (its steps write it).
+    last_torques: Tuple[float, float]
+
     def compute(self, m: Measurement,
                 estimate: Optional[DisturbanceEstimate] = None) -> ControlOutput:
         """Torque commands for measurement ``m`` and disturbance estimate ``estimate``
@@ -173,7 +177,7 @@ class CascadedSMC(Controller):
         if resume is None and safety is not None:
             resume = ResumeGuard(safety.limits, safety.period)
         self.resume = resume
-        self._last_torques = (0.0, 0.0)
+        self.last_torques = (0.0, 0.0)
         self.gains = gains
         self.tension_ref = tension_ref
         self.line_speed_ref = line_speed_ref
@@ -259,6 +263,6 @@ class CascadedSMC(Controller):
                                    "controller")
         if resuming:
             rs.finish(t, M_u, M_r, self.safety)
-        self._last_torques = (M_u, M_r)
+        self.last_torques = (M_u, M_r)
         return ControlOutput(t, M_u, M_r, S_T, S_u, S_r, W_ud, dW_ud, W_rd, dW_rd,
                              T_ref, v_ref, M_u_raw, M_r_raw, safe)

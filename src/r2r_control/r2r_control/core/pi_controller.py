@@ -84,7 +84,7 @@ class PIController(Controller):
         self._T_in = nominal.web.entry_tension
         self._awr = nominal.web.thickness * nominal.web.width * nominal.web.density
         self._i_T = self._i_u = self._i_r = 0.0
-        self._last_torques = (0.0, 0.0)
+        self.last_torques = (0.0, 0.0)
 
     @classmethod
     def from_flat(cls, params: Mapping[str, Any]) -> "PIController":
@@ -156,7 +156,7 @@ class PIController(Controller):
                                    "PI controller")
         if resuming:
             rs.finish(m.t, M_u, M_r, self.safety)
-        self._last_torques = (M_u, M_r)
+        self.last_torques = (M_u, M_r)
         return ControlOutput(m.t, M_u, M_r, S_T, w_u - W_ud, w_r - W_rd, W_ud, dW_ud, W_rd,
                              dW_rd, T_ref, v_ref, M_u_raw, M_r_raw, safe)
 

@@ -184,7 +184,7 @@ class ControllerNode(StackNode):
         """Answer a sample that cannot be used with the last good torques (held)."""
         if stamp is None or (self._last_stamp is not None and stamp <= self._last_stamp):
             return
-        m_u, m_r = self.smc._last_torques
+        m_u, m_r = self.smc.last_torques
         self.pub_cmd.publish(command_bytes(stamp, m_u, m_r))
 
     # -- inputs ---------------------------------------------------------------------------
@@ -352,7 +352,7 @@ class ControllerNode(StackNode):
             if after_stall:
                 # the last commands are from before the stall: the drives have long timed
                 # them out (plant.command_timeout), so the ramp starts from what they apply
-                self.smc._last_torques = (0.0, 0.0)
+                self.smc.last_torques = (0.0, 0.0)
             if self.smc.safety is not None:
                 self.smc.safety.enter("measurements stale")
         if self.smc.safety is not None:
@@ -360,8 +360,8 @@ class ControllerNode(StackNode):
             # the torques fall at safety.torque_ramp N m/s whatever rate the timer achieves
             dt = None if self._ramp_wall is None else now - self._ramp_wall
             self._ramp_wall = now
-            m_u, m_r = self.smc.safety.ramp(self.smc._last_torques, dt)
-            self.smc._last_torques = (m_u, m_r)
+            m_u, m_r = self.smc.safety.ramp(self.smc.last_torques, dt)
+            self.smc.last_torques = (m_u, m_r)
             stamp = self._last_stamp or 0
             self.pub_cmd.publish(command_bytes(stamp, m_u, m_r))
         self.diag.set("safe_mode", 1.0)
