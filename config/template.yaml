@@ -55,7 +55,7 @@
     loop.peer_timeout: 10.0
     # Plausible sample stamps (docs/stamp_window.md): a node refuses, counts and ignores a stamp more than this far behind the newest sample it took, or (real time) further ahead of it than the wall time since it came plus this; in lockstep a stamp may be one period ahead. Off-grid stamps and stamps after loop.duration are always refused. [s] Allowed: (0.001, 3600] s. Fixed for a run.
     loop.stamp_window: 1.0
-    # Identity of the run (docs/run_identity.md): the header.frame_id of every signal message a node publishes and, when not empty, the only one it accepts (the others are counted as foreign_messages and ignored); one plant per ROS domain. The launcher gives every run a fresh one; '' (nodes started by hand, listeners of a replay): accept any run. Allowed: any. Fixed for a run.
+    # Identity of the run (docs/run_identity.md): the header.frame_id of every signal message a node publishes and, when not empty, the only one it accepts (the others are counted as foreign_messages and ignored); one plant per ROS domain. The launcher gives every run a fresh one; '' (nodes started by hand, listeners of a replay): accept any run. A letter or '_' first (an unquoted -p value of digits is read as a number). Allowed: any. Fixed for a run.
     loop.run_id: ""
     # Samples each producer keeps of every signal topic it publishes, to answer the recorder's repair requests for samples DDS did not deliver (60 s at 1 kHz). Allowed: [100, 1e+08]. Fixed for a run.
     loop.history_depth: 60000

@@ -335,8 +335,11 @@ class RecorderNode(StackNode):
         from rclpy.serialization import deserialize_message
         try:
             status = parse_status(deserialize_message(raw, String).data)
-        except Exception:  # rclpy raises RMWError (a RuntimeError) for bytes not a String
-            self.bad_messages += 1       # unreadable: not recorded, acted on by none
+        except (TypeError, ValueError):
+            return False                 # recorded as it came, acted on by none (as before:
+            # a status that takes this path is part of a complete run's bag)
+        except Exception:  # rclpy's RMWError (a RuntimeError) for bytes that are no String
+            self.bad_messages += 1       # unreadable: not recorded, and no crash
             return True
         if self.foreign_json(status, topics.STATUS):
             self._yield_if_it_wins(status)
