@@ -428,7 +428,7 @@ class PlantNode(StackNode):
         self.state = state
         self._end_reason = reason
         for timer in (self._start_timer, self._watch_timer, self._tick_timer,
-                      self._peer_timer):
+                      self._peer_timer, self._beacon_timer):
             if timer is not None:
                 timer.cancel()
         self.diag.publish_if_changed(self.plant.t_ns, force=True)
