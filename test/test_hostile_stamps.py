@@ -43,26 +43,16 @@ sys.path.insert(0, os.path.join(HERE, "helpers"))
 sys.path.insert(0, os.path.join(HERE, "..", "src", "r2r_control"))
 
 from r2r_control import bagio, topics  # noqa: E402
-from r2r_control.ros.node_runtime import labeled_vector  # noqa: E402
 from rclpy.duration import Duration  # noqa: E402
 
-from faults_stack import (HGDOB, Watcher, assert_bag_equals_simulate,  # noqa: E402
+from faults_stack import (HGDOB, SIM_GROUPS, Watcher,  # noqa: E402
+                          assert_bag_equals_simulate, command, estimate,
                           final_diagnostics, measurement, node_env, start_stack)
 
 DURATION = 10.0
 INJECT_AT = 1.2         # s of sample time
 FAR = 2_000_000_000 * 1_000_000_000      # 2e9 s, in ns
 AHEAD_NS = 6_000_000_000                 # ahead of the loop, inside the run (see above)
-GROUPS = ("measurement", "truth", "estimate", "control")
-
-
-def _command(stamp_ns, torques):
-    return labeled_vector(stamp_ns, list(topics.COMMAND_NAMES), list(torques))
-
-
-def _estimate(stamp_ns):
-    from r2r_control.core.observers import ESTIMATE_LABELS
-    return labeled_vector(stamp_ns, list(ESTIMATE_LABELS), [5.0] * len(ESTIMATE_LABELS))
 
 
 def _frozen(w, stack, now_ns):
@@ -119,7 +109,7 @@ def _diag(bag, node):
     return final_diagnostics(bag, node)
 
 
-def _assert_equals_simulate(bag, groups=GROUPS):
+def _assert_equals_simulate(bag, groups=SIM_GROUPS):
     assert_bag_equals_simulate(bag, HGDOB, DURATION, groups)
 
 
@@ -139,11 +129,11 @@ def test_stray_stamps_are_refused_and_the_bag_is_the_clean_run(tmp_path):
         meas.publish(measurement(FAR))
         meas.publish(measurement(now + 500_000))          # off the 1 ms grid
         meas.publish(measurement(0))                      # > 1 s behind (window 1 s)
-        cmd.publish(_command(FAR, (20.0, -20.0)))
-        cmd.publish(_command(now + AHEAD_NS, (20.0, -20.0)))
-        cmd.publish(_command(0, (0.0, 0.0)))              # behind: a t = 0 zero torque
-        est.publish(_estimate(FAR))
-        est.publish(_estimate(now + AHEAD_NS))
+        cmd.publish(command(FAR, (20.0, -20.0)))
+        cmd.publish(command(now + AHEAD_NS, (20.0, -20.0)))
+        cmd.publish(command(0, (0.0, 0.0)))              # behind: a t = 0 zero torque
+        est.publish(estimate(FAR))
+        est.publish(estimate(now + AHEAD_NS))
 
     bag, codes, logs = _run(tmp_path, setup, inject)
     assert codes == {"plant": 0, "observer": 0, "controller": 0, "recorder": 0}, logs
@@ -215,7 +205,7 @@ def test_command_flood_in_lockstep_is_seen_and_the_bag_says_so(tmp_path):
         # is applied, the others come after it; the controller's own answer for it comes
         # once it is continued, and differs
         for _ in range(5):
-            pubs["cmd"].publish(_command(now_ns(), (20.0, -20.0)))
+            pubs["cmd"].publish(command(now_ns(), (20.0, -20.0)))
 
     bag, codes, logs = _run(tmp_path, setup, inject)
     assert codes["plant"] == codes["observer"] == codes["controller"] == 0, logs

@@ -44,7 +44,8 @@ from r2r_control.ros import messages, run_identity  # noqa: E402
 from r2r_control.ros.node_runtime import labeled_vector  # noqa: E402
 
 from faults_stack import (HGDOB, NodeProcess, Watcher, assert_bag_equals_simulate,  # noqa: E402
-                          final_diagnostics, measurement, node_env, start_stack)
+                          command, estimate, final_diagnostics, measurement, node_env,
+                          start_stack)
 
 DURATION = 6.0
 INJECT_AT = 1.2   # s of sample time
@@ -152,7 +153,6 @@ def test_other_runs_traffic_leaves_the_run_bit_identical(tmp_path):
     from std_msgs.msg import String
     from rclpy.duration import Duration
     from r2r_control.core.controller import INTERNAL_LABELS
-    from r2r_control.core.observers import ESTIMATE_LABELS
     from r2r_control.ros.node_runtime import QOS_STATUS
 
     w = Watcher()
@@ -174,15 +174,14 @@ def test_other_runs_traffic_leaves_the_run_bit_identical(tmp_path):
         w.wait_subscribers(status, 5)     # observer, controller (2 each), recorder
         assert now_ns() < (DURATION - 2.0) * 1e9, "the run is nearly over: lengthen DURATION"
         meas.publish(_framed(measurement(now_ns() + 600_000_000), "other"))  # on the grid
-        est.publish(_framed(labeled_vector(now_ns(), list(ESTIMATE_LABELS),
-                                           [5.0] * len(ESTIMATE_LABELS)), "other"))
+        est.publish(_framed(estimate(now_ns()), "other"))
         internals.publish(labeled_vector(now_ns(), list(INTERNAL_LABELS),
                                          [1.0] * len(INTERNAL_LABELS)))
         status.publish(String(data=json.dumps({"state": "finished", "samples": 1,
                                                "run_id": "other"})))
         end = time.monotonic() + 1.0
         while time.monotonic() < end:     # the flood: current stamp, no run id
-            cmd.publish(labeled_vector(now_ns(), list(topics.COMMAND_NAMES), [20.0, -20.0]))
+            cmd.publish(command(now_ns()))
             time.sleep(0.001)
         for pub in (meas, cmd, est, internals, status):
             assert pub.wait_for_all_acked(Duration(seconds=30)), pub.topic_name
@@ -271,7 +270,6 @@ def test_realtime_loop_ignores_other_runs_and_stray_stamps(tmp_path):
     loop is the run's own: every torque the plant applied is one the run's controller
     sent (or zero), every node exits 0, the bag is complete, and each kind is counted."""
     from rclpy.duration import Duration
-    from r2r_control.core.observers import ESTIMATE_LABELS
 
     period = int(round(1e9 / RT_RATE))
     w = Watcher()
@@ -292,7 +290,7 @@ def test_realtime_loop_ignores_other_runs_and_stray_stamps(tmp_path):
         end = time.monotonic() + 0.5
         while time.monotonic() < end:                      # other runs, current stamps
             now = w.latest(topics.MEASUREMENT).stamp
-            cmd.publish(labeled_vector(now, list(topics.COMMAND_NAMES), [20.0, -20.0]))
+            cmd.publish(command(now))
             meas.publish(_framed(measurement(now + period), "other"))
             time.sleep(0.002)
         # then, spaced out (a reader keeps its last 10 unread messages: in the flood a
@@ -302,10 +300,8 @@ def test_realtime_loop_ignores_other_runs_and_stray_stamps(tmp_path):
         now = w.latest(topics.MEASUREMENT).stamp
         for stamp in (far, now + period // 2, 0):
             meas.publish(_framed(measurement(stamp), "runA"))
-            cmd.publish(_framed(labeled_vector(stamp, list(topics.COMMAND_NAMES),
-                                               [20.0, -20.0]), "runA"))
-            est.publish(_framed(labeled_vector(stamp, list(ESTIMATE_LABELS),
-                                               [5.0] * len(ESTIMATE_LABELS)), "runA"))
+            cmd.publish(_framed(command(stamp), "runA"))
+            est.publish(_framed(estimate(stamp), "runA"))
             time.sleep(0.05)
         for pub in (meas, cmd, est):
             assert pub.wait_for_all_acked(Duration(seconds=30)), pub.topic_name

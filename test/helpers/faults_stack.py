@@ -443,6 +443,20 @@ def measurement(stamp_ns: int, tension: float = 50.0, omega_u: float = 10.0,
     return msg
 
 
+def command(stamp_ns: int, torques=(20.0, -20.0)):
+    """A ``/r2r/command`` JointState (labelled torques M_u, M_r; layout of topics.py)."""
+    from r2r_control import topics
+    from r2r_control.ros.node_runtime import labeled_vector
+    return labeled_vector(stamp_ns, list(topics.COMMAND_NAMES), list(torques))
+
+
+def estimate(stamp_ns: int, value: float = 5.0):
+    """A ``/r2r/disturbance_estimate`` JointState with every estimate equal to ``value``."""
+    from r2r_control.core.observers import ESTIMATE_LABELS
+    from r2r_control.ros.node_runtime import labeled_vector
+    return labeled_vector(stamp_ns, list(ESTIMATE_LABELS), [value] * len(ESTIMATE_LABELS))
+
+
 #: Fraction of samples answered late (plant status ``late_fraction``, less the samples it
 #: dropped on purpose, ``plant.drop_fraction``: those are never answered) up to which a
 #: real-time run counts as a loop that kept up with its rate.  Above it, commands answer
