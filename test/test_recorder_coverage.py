@@ -97,3 +97,55 @@ def test_exit_deadline_ends_the_process_with_its_status(replace, expect):
     assert proc.returncode == (9 if replace else 7), proc.stderr
     assert expect - 0.2 < took < expect + 5.0, took   # (+ interpreter start-up)
     assert ("second" if replace else "first") in proc.stderr
+
+
+@pytest.mark.parametrize("words, expect", [("none", 7), ("pending", 1), ("done", 7)])
+def test_exit_deadline_of_a_process_hung_in_native_code(words, expect):
+    """A main thread that holds the GIL in native code (libc ``sleep`` called through
+    ``ctypes.PyDLL``, which keeps the GIL) past the deadline: the Python watchdog cannot
+    run.  faulthandler's C thread writes every thread's stack (naming the hung line), then
+    the native timer ends the process with the deadline's status -- not -14 (SIGALRM),
+    not 30 s later; with last words still pending (they could not run), status 1."""
+    code = textwrap.dedent(f"""
+        import ctypes
+        from r2r_control.ros.node_runtime import exit_deadline
+        def close_bag():
+            print("last words ran")
+        if "{words}" != "none":
+            exit_deadline().last_words(close_bag)
+        if "{words}" == "done":
+            exit_deadline().last_words_done(close_bag)
+        exit_deadline().arm(0.5, 7, "teardown")
+        ctypes.PyDLL(None).sleep(30)   # the hung call: line 11
+    """)
+    import time
+    t0 = time.monotonic()
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=60, env=dict(os.environ))
+    took = time.monotonic() - t0
+    assert proc.returncode == expect, (proc.returncode, proc.stderr)
+    assert took < 0.5 + 2.0 + 5.0, took
+    assert "most recent call first" in proc.stderr, proc.stderr
+    assert 'File "<string>", line 11' in proc.stderr, proc.stderr
+    assert "last words ran" not in proc.stdout
+
+
+def test_exit_deadline_gives_last_words_their_time():
+    """Last words that take longer than the native exit's delay after the deadline (the
+    recorder finalising a large bag) are not cut: the Python thread, running, moves the
+    native exit on before it runs them."""
+    code = textwrap.dedent("""
+        import time
+        from r2r_control.ros.node_runtime import exit_deadline
+        def close_bag():
+            time.sleep(2.5)
+            print("bag closed", flush=True)
+        exit_deadline().last_words(close_bag)
+        exit_deadline().arm(0.2, 3, "teardown")
+        time.sleep(30)
+    """)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=60, env=dict(os.environ))
+    assert proc.returncode == 3, (proc.returncode, proc.stderr)
+    assert "bag closed" in proc.stdout, proc.stderr
+    assert "most recent call first" not in proc.stderr, proc.stderr

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import array
 import collections
+import faulthandler
 import json
 import os
 import signal
@@ -55,6 +56,7 @@ from r2r_control import topics
 from r2r_control.core.parameters import ParameterError
 from r2r_control.ros import early_signals as _early_signals
 from r2r_control.ros import run_identity
+from r2r_control.ros.native_exit import NativeExitTimer
 from r2r_control.ros.recorder_coverage import ranges as index_ranges
 from r2r_control.ros.param_table import report_parameter_error
 
@@ -116,7 +118,25 @@ class ExitDeadline:
     or DDS shutdown that never returns) still ends within the bound.  A signal arriving
     while the main thread is stuck (Python handlers would never run) reaches the thread
     through ``signal.set_wakeup_fd`` and arms the deadline too.
+
+    Native code that hangs *holding the GIL* stops that thread too; for it, three steps
+    that need no Python follow the deadline: every thread's Python stack to stderr
+    (``_STACKS_AFTER``), ``_exit`` with the same status from a POSIX timer
+    (``_NATIVE_AFTER``, :mod:`~r2r_control.ros.native_exit`; status 1 instead while last
+    words are still pending: they could not run), and SIGALRM (``_ALARM_AFTER``, -14)
+    where no such timer can be made.
     """
+
+    #: s after the deadline: faulthandler's own C thread writes every thread's Python
+    #: stack to stderr (the node's log), so that a hang in native code says where it is
+    _STACKS_AFTER = 1.0
+    #: s after the deadline: ``_exit(status)`` from a POSIX timer's thread
+    _NATIVE_AFTER = 1.5
+    #: s the last words (run by the Python thread) may take before the native exit
+    _LAST_WORDS_TIME = 5.0
+    #: s after the deadline: SIGALRM (default action: the kernel ends the process), the
+    #: last resort where the C library has no ``timer_create``
+    _ALARM_AFTER = 2.0
 
     def __init__(self) -> None:
         self._cond = threading.Condition()
@@ -124,6 +144,8 @@ class ExitDeadline:
         self._last_words: List[Callable[[], None]] = []
         self._status = 0
         self._why = ""
+        self._native = NativeExitTimer()
+        self._expired = False
         self._thread = threading.Thread(target=self._run, name="r2r-exit-deadline",
                                         daemon=True)
         self._thread.start()
@@ -138,38 +160,61 @@ class ExitDeadline:
         except (ValueError, OSError):  # pragma: no cover - not the main thread
             self._wake_r = None
 
-    #: s after the deadline: SIGALRM (default action: the kernel ends the process) for a
-    #: process whose native code holds the GIL, so that no Python thread can run
-    _ALARM_AFTER = 2.0
-
     def arm(self, seconds: float, status: int, why: str, replace: bool = False) -> None:
         """Exit ``seconds`` from now unless an earlier deadline is set (``replace``:
         this one instead, also if it is later)."""
         with self._cond:
-            now = time.monotonic()
-            at = now + max(0.0, float(seconds))
+            at = time.monotonic() + max(0.0, float(seconds))
             if self._deadline is None or at < self._deadline or replace:
                 self._deadline, self._status, self._why = at, int(status), why
                 self._cond.notify()
-                try:
-                    signal.setitimer(signal.ITIMER_REAL, at - now + self._ALARM_AFTER)
-                except (ValueError, OSError):  # pragma: no cover - no interval timers here
-                    pass
+                self._arm_native_steps()
 
     def disarm(self) -> None:
         """No deadline any more (the node's teardown is done)."""
         with self._cond:
             self._deadline = None
             self._cond.notify()
-            try:
-                signal.setitimer(signal.ITIMER_REAL, 0)
-            except (ValueError, OSError):  # pragma: no cover
-                pass
+            self._arm_native_steps()
 
     def last_words(self, action: Callable[[], None]) -> None:
         """Run ``action`` (guarded, e.g. the recorder finalising its bag) just before the
         deadline ends the process."""
-        self._last_words.append(action)
+        with self._cond:
+            self._last_words.append(action)
+            self._arm_native_steps()
+
+    def last_words_done(self, action: Callable[[], None]) -> None:
+        """``action`` has nothing left to do (the bag is closed): a native exit may report
+        the deadline's own status again."""
+        with self._cond:
+            self._last_words = [a for a in self._last_words if a != action]
+            self._arm_native_steps()
+
+    def _arm_native_steps(self) -> None:
+        """(Re)set the steps after the deadline that need no Python (caller holds _cond);
+        nothing once the deadline has passed (its thread set the exit for its last words)."""
+        if self._expired:
+            return
+        self._native.cancel()
+        try:
+            faulthandler.cancel_dump_traceback_later()
+            signal.setitimer(signal.ITIMER_REAL, 0)
+        except (ValueError, OSError):  # pragma: no cover - no interval timers here
+            pass
+        if self._deadline is None:
+            return
+        left = max(0.0, self._deadline - time.monotonic())
+        try:
+            faulthandler.dump_traceback_later(left + self._STACKS_AFTER, file=sys.__stderr__)
+        except (ValueError, OSError, RuntimeError, AttributeError):  # pragma: no cover
+            pass                                    # no stderr file descriptor
+        native_status = 1 if self._last_words else self._status
+        if not self._native.set(left + self._NATIVE_AFTER, native_status):
+            try:
+                signal.setitimer(signal.ITIMER_REAL, left + self._ALARM_AFTER)
+            except (ValueError, OSError):  # pragma: no cover
+                pass
 
     def _run(self) -> None:
         with self._cond:
@@ -181,6 +226,10 @@ class ExitDeadline:
                 if left <= 0:
                     break
                 self._cond.wait(left)
+            # this thread runs: give the last words their time before the native exit
+            self._expired = True
+            faulthandler.cancel_dump_traceback_later()
+            self._native.set(self._LAST_WORDS_TIME, 1 if self._last_words else self._status)
         for action in self._last_words:
             try:
                 action()

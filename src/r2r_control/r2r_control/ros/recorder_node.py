@@ -703,6 +703,7 @@ class RecorderNode(StackNode):
         info = self._finalise_bag()
         if info is None:
             return None
+        exit_deadline().last_words_done(self._close_at_deadline)
         if self._repair is not None:
             self._repair.close()         # after the bag is safe: it may take a second
         self._phase = "closed"
