@@ -1,6 +1,6 @@
 """Incomplete bags are never analysed silently (issue 10).
 
-``analysis.bag_completeness`` on synthetic bags written sample by sample with
+``run_data.bag_completeness`` on synthetic bags written sample by sample with
 ``bagio.BagWriter`` (chosen samples left out, chosen statuses and recorder marks), and
 what ``load_run`` and the ``report`` command make of them: the stderr warnings, the
 ``metrics.json`` fields, the exit codes with and without ``--allow-incomplete``, and
@@ -16,9 +16,9 @@ import sys
 import numpy as np
 import pytest
 
-from r2r_control import analysis, bagio, topics
+from r2r_control.dataio import bagio, run_data, topics
 from r2r_control import report as R
-from r2r_control.analysis import bag_completeness, load_run, write_result_bag
+from r2r_control.dataio.run_data import bag_completeness, load_run, write_result_bag
 from r2r_control.core import parameters as P
 from r2r_control.core.controller import INTERNAL_LABELS, ControlOutput
 from r2r_control.core.observers import ESTIMATE_LABELS
@@ -174,7 +174,7 @@ def test_missing_samples_counted_per_topic(tmp_path, capsys):
     assert err == [f"WARNING: bag {bag} is INCOMPLETE: {r}" for r in c.reasons]
     assert run.completeness.missing == c.missing
     # the library can refuse too
-    with pytest.raises(analysis.IncompleteBag, match="/r2r/command misses 50 of 1001"):
+    with pytest.raises(run_data.IncompleteBag, match="/r2r/command misses 50 of 1001"):
         load_run(bag, allow_incomplete=False)
     # a metric that needs the whole run is not reported for an incomplete one
     m = R.run_metrics(run)

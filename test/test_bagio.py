@@ -1,4 +1,4 @@
-"""Tests of r2r_control.bagio: rosbag2 writing/reading with rosbags (no ROS needed).
+"""Tests of r2r_control.dataio.bagio: rosbag2 writing/reading with rosbags (no ROS needed).
 
 Only the tests marked as such import rclpy (and skip without it).
 """
@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 import yaml
 
-from r2r_control import bagio
-from r2r_control.bagio import (
+from r2r_control.dataio import bagio
+from r2r_control.dataio.bagio import (
     COMMAND_NAMES,
     MEASUREMENT_NAMES,
     QOS_CONTROL,
@@ -610,7 +610,7 @@ def test_nothing_to_recover(tmp_path):
 _CHILD = textwrap.dedent(
     """
     import os, struct, sys
-    from r2r_control import bagio
+    from r2r_control.dataio import bagio
     path, storage, progress = sys.argv[1], sys.argv[2], sys.argv[3]
     fd = os.open(progress, os.O_RDWR | os.O_CREAT)
     labels = ("a", "b", "c", "d", "e")
@@ -689,6 +689,6 @@ def test_compressed_mcap_round_trip_and_recovery(tmp_path):
 
 
 def test_bagio_does_not_import_rclpy():
-    code = "import sys, r2r_control.bagio; assert 'rclpy' not in sys.modules, 'rclpy imported'"
+    code = "import sys, r2r_control.dataio.bagio; assert 'rclpy' not in sys.modules, 'rclpy imported'"
     env = dict(os.environ, PYTHONPATH=str(PACKAGE_SRC))
     subprocess.run([sys.executable, "-c", code], env=env, check=True)

@@ -21,7 +21,7 @@ import pytest
 
 from helpers import stack_common as S
 
-from r2r_control import bagio, topics
+from r2r_control.dataio import bagio, topics
 from r2r_control.core.simulation import simulate
 
 FLUSH = 0.2     # s, recorder.flush_interval

@@ -27,9 +27,9 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "helpers"))
 sys.path.insert(0, os.path.join(HERE, "..", "src", "r2r_control"))
 
-from r2r_control import topics  # noqa: E402
-from r2r_control.analysis import load_run, write_result_bag  # noqa: E402
-from r2r_control.bagio import (BagError, bag_summary, read_bag, read_strings,  # noqa: E402
+from r2r_control.dataio import topics  # noqa: E402
+from r2r_control.dataio.run_data import load_run, write_result_bag  # noqa: E402
+from r2r_control.dataio.bagio import (BagError, bag_summary, read_bag, read_strings,  # noqa: E402
                                recover_bag)
 from r2r_control.core.simulation import simulate  # noqa: E402
 

@@ -17,9 +17,9 @@ sys.path.insert(0, os.path.join(HERE, "..", "src", "r2r_control"))
 from rosbags.rosbag2 import StoragePlugin, Writer  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
-from r2r_control import topics  # noqa: E402
-from r2r_control.analysis import MissingTopic, load_run, write_result_bag  # noqa: E402
-from r2r_control.bagio import BagError, BagWriter, recover_bag  # noqa: E402
+from r2r_control.dataio import topics  # noqa: E402
+from r2r_control.dataio.run_data import MissingTopic, load_run, write_result_bag  # noqa: E402
+from r2r_control.dataio.bagio import BagError, BagWriter, recover_bag  # noqa: E402
 from r2r_control.core.parameters import ParameterError, load_parameter_files  # noqa: E402
 from r2r_control.core.simulation import simulate  # noqa: E402
 from r2r_control.launcher import run_stack  # noqa: E402

@@ -23,7 +23,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "helpers"))
 sys.path.insert(0, os.path.join(HERE, "..", "src", "r2r_control"))
 
-from r2r_control import topics  # noqa: E402
+from r2r_control.dataio import topics  # noqa: E402
 from r2r_control.ros.node_runtime import make_joint_state  # noqa: E402
 
 from faults_stack import PAPER, NodeProcess, Watcher, measurement, node_env  # noqa: E402

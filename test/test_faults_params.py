@@ -27,7 +27,7 @@ import rclpy  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
-from r2r_control import topics  # noqa: E402
+from r2r_control.dataio import topics  # noqa: E402
 from r2r_control.core.parameters import (DOUBLE_ARRAY, SPECS, ParameterError,  # noqa: E402
                                          node_table)
 from r2r_control.ros.param_table import ParameterGuard, declare_table  # noqa: E402

@@ -41,8 +41,8 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "helpers"))
 sys.path.insert(0, os.path.join(HERE, "..", "src", "r2r_control"))
 
-from r2r_control import topics  # noqa: E402
-from r2r_control.bagio import read_bag, read_strings  # noqa: E402
+from r2r_control.dataio import topics  # noqa: E402
+from r2r_control.dataio.bagio import read_bag, read_strings  # noqa: E402
 
 from faults_stack import (HGDOB, RECORDER_LOSS, Watcher, node_env,  # noqa: E402
                           recorder_loss, start_stack)

@@ -23,9 +23,9 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "helpers"))
 sys.path.insert(0, os.path.join(HERE, "..", "src", "r2r_control"))
 
-from r2r_control import topics  # noqa: E402
-from r2r_control.analysis import load_run  # noqa: E402
-from r2r_control.bagio import read_bag, read_strings  # noqa: E402
+from r2r_control.dataio import topics  # noqa: E402
+from r2r_control.dataio.run_data import load_run  # noqa: E402
+from r2r_control.dataio.bagio import read_bag, read_strings  # noqa: E402
 
 from domains import free_domain  # noqa: E402
 from faults_stack import (HGDOB, RECORDER_LOSS, NodeProcess, Watcher,  # noqa: E402

@@ -42,7 +42,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "helpers"))
 sys.path.insert(0, os.path.join(HERE, "..", "src", "r2r_control"))
 
-from r2r_control import bagio, topics  # noqa: E402
+from r2r_control.dataio import bagio, topics  # noqa: E402
 from rclpy.duration import Duration  # noqa: E402
 
 from faults_stack import (HGDOB, SIM_GROUPS, Watcher,  # noqa: E402

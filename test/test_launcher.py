@@ -24,7 +24,8 @@ import pytest
 
 from helpers import stack_common as S
 
-from r2r_control import bagio, compare, launcher, topics
+from r2r_control import compare, launcher
+from r2r_control.dataio import bagio, topics
 from r2r_control.launcher import StackResult
 
 NEAR_CORE = str(S.CONFIG / "scenario_near_core.yaml")
@@ -205,7 +206,7 @@ def test_main_prints_the_outcome_and_exits_with_it(monkeypatch, capsys, codes, s
 def test_end_state_read_from_the_bag(fake_nodes, tmp_path):
     """run_stack takes the end state and its reason from the bag's last /r2r/status
     (here: the "recorder" writes an in-process bag that ended at the core)."""
-    from r2r_control.analysis import write_result_bag
+    from r2r_control.dataio.run_data import write_result_bag
     from r2r_control.core.simulation import simulate
 
     files = [str(S.SCENARIO), NEAR_CORE]
@@ -231,7 +232,7 @@ def test_end_state_read_from_the_bag(fake_nodes, tmp_path):
 
 def _fake_run_stack(outcome):
     """A run_stack that writes the in-process bag of the run and reports ``outcome``."""
-    from r2r_control.analysis import write_result_bag
+    from r2r_control.dataio.run_data import write_result_bag
     from r2r_control.core.simulation import simulate
 
     def fake(param_files, bag, overrides=None, **_kw):

@@ -22,7 +22,7 @@ import pytest
 
 from helpers import stack_common as S
 
-from r2r_control import bagio, topics
+from r2r_control.dataio import bagio, topics
 
 README = S.REPO_ROOT / "README.md"
 HEADING = "### In a normal ROS 2 Jazzy workspace"

@@ -14,8 +14,8 @@ rclpy = pytest.importorskip("rclpy")
 
 from rosbags.rosbag2 import Reader  # noqa: E402
 
-from r2r_control import bagio, topics  # noqa: E402
-from r2r_control.analysis import write_result_bag  # noqa: E402
+from r2r_control.dataio import bagio, topics  # noqa: E402
+from r2r_control.dataio.run_data import write_result_bag  # noqa: E402
 from r2r_control.core.simulation import simulate  # noqa: E402
 
 # rclpy's message modules import lark, which imports a deprecated module.

@@ -9,8 +9,8 @@ import sys
 import numpy as np
 import pytest
 
-from r2r_control import bagio, topics
-from r2r_control.analysis import write_result_bag
+from r2r_control.dataio import bagio, topics
+from r2r_control.dataio.run_data import write_result_bag
 from r2r_control.core import parameters as P
 from r2r_control.core.controller import INTERNAL_LABELS, ControlOutput
 from r2r_control.core.observers import ESTIMATE_LABELS

@@ -38,7 +38,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "helpers"))
 sys.path.insert(0, os.path.join(HERE, "..", "src", "r2r_control"))
 
-from r2r_control import bagio, topics  # noqa: E402
+from r2r_control.dataio import bagio, topics  # noqa: E402
 from r2r_control.core import parameters as P  # noqa: E402
 from r2r_control.ros import messages, run_identity  # noqa: E402
 from r2r_control.ros.node_runtime import labeled_vector  # noqa: E402

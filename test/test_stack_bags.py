@@ -16,7 +16,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from helpers import stack_common as S
 
-from r2r_control import bagio, topics
+from r2r_control.dataio import bagio, topics
 
 CASE = "hgdob"
 DURATION = 2.0

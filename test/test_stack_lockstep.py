@@ -20,7 +20,7 @@ import pytest
 
 from helpers import stack_common as S
 
-from r2r_control import analysis, bagio, topics
+from r2r_control.dataio import bagio, run_data, topics
 from r2r_control.core.plant import PlantConfig
 from r2r_control.core.simulation import simulate
 
@@ -112,7 +112,7 @@ def test_final_status_finished(run):
 @_by_case
 def test_equals_simulate(run):
     """The bag equals the in-process simulation of the same merged parameters."""
-    bag_run = analysis.load_run(run.bag)
+    bag_run = run_data.load_run(run.bag)
     with S.recorder_context(run.result.log_dir):
         assert bag_run.summary["missing_samples"] == \
             {t: 0 for t in bag_run.summary["missing_samples"]}
@@ -143,7 +143,7 @@ def _tension_rms(res, after=SETTLE):
 
 @_by_case
 def test_tracking(run):
-    res = analysis.load_run(run.bag)
+    res = run_data.load_run(run.bag)
     ref = res.control["tension_ref"]
     assert np.all(ref[np.isfinite(ref)] == run.params["setpoint.tension.values"][0])
     rms = _tension_rms(res)
@@ -154,7 +154,7 @@ def test_tracking(run):
 def test_hgdob_beats_smc_sat(ros_env, tmp_path_factory):
     """Compensation with the HGDOB cuts the tension error by more than 10x (in process
     the ratio is ~0.01 for these 2 s runs)."""
-    rms = {c: _tension_rms(analysis.load_run(
+    rms = {c: _tension_rms(run_data.load_run(
         S.lockstep_run(c, ros_env, tmp_path_factory, DURATION).bag)) for c in ("smc_sat", "hgdob")}
     ratio = rms["hgdob"] / rms["smc_sat"]
     print(f"[tracking] RMS hgdob / smc_sat = {ratio:.3g}")
@@ -190,7 +190,7 @@ def test_any_start_order(order, ros_env, tmp_path):
     for topic in S.SIGNAL_TOPICS:
         with S.recorder_context(tmp_path / "logs"):
             S.assert_stamps_contiguous(data, topic, _period_ns(params), n)
-    bag_run, sim = analysis.load_run(bag), simulate(params)
+    bag_run, sim = run_data.load_run(bag), simulate(params)
     for group in GROUPS:
         a, b = getattr(bag_run, group), getattr(sim, group)
         for col in b:
@@ -269,7 +269,7 @@ def _check_interrupted_bag(bag, params):
     assert last["state"] == "running" or (last["state"] == "ended"
                                           and last["reason"] == "interrupted"), last
     S.assert_states_in_order([st["state"] for st in statuses])
-    meta = bagio._metadata_yaml(bag)
+    meta = bagio.reader._metadata_yaml(bag)
     assert meta["message_count"] == summary["message_count"]
     return summary
 

@@ -28,7 +28,7 @@ from rosgraph_msgs.msg import Clock
 
 from helpers import stack_common as S
 
-from r2r_control import analysis, bagio, topics
+from r2r_control.dataio import bagio, run_data, topics
 from r2r_control.launcher import node_command
 
 SERVICE_TIMEOUT = 30.0
@@ -215,7 +215,7 @@ def test_runtime_setpoint_change_used(ros, tmp_path):
     diag = bagio.read_bag(bag, [topics.DIAGNOSTICS["plant"]])[topics.DIAGNOSTICS["plant"]]
     assert diag.signal("ignored_commands")[-1] == 0 and diag.signal("resends")[-1] == 0
 
-    res = analysis.load_run(bag)
+    res = run_data.load_run(bag)
     t, ref, tension = res.t, res.control["tension_ref"], res.measurement["tension"]
     # interrupted mid-sample: the last measurement(s) may have no internals yet
     have = np.isfinite(ref)

@@ -13,7 +13,7 @@ import pytest
 
 from helpers import stack_common as S
 
-from r2r_control import analysis, bagio, topics
+from r2r_control.dataio import bagio, run_data, topics
 from r2r_control.core.plant import PlantConfig
 from r2r_control.launcher import run_stack
 
@@ -85,7 +85,7 @@ def test_realtime_recorded_completely(rt_run):
 
 def test_realtime_tension_bounded(rt_run):
     _, bag, params = rt_run
-    res = analysis.load_run(bag)
+    res = run_data.load_run(bag)
     setpoint = params["setpoint.tension.values"][0]
     m = res.t >= 0.5
     tension = res.measurement["tension"][m]

@@ -431,7 +431,7 @@ def measurement(stamp_ns: int, tension: float = 50.0, omega_u: float = 10.0,
                 omega_r: float = 20.0, theta_u: float = 0.0, theta_r: float = 0.0,
                 torque_u: float = 5.0, torque_r: float = 2.5, names=None, lengths=None):
     """A ``/r2r/measurement`` JointState with the given values (layout of topics.py)."""
-    from r2r_control import topics
+    from r2r_control.dataio import topics
     from r2r_control.ros.node_runtime import make_joint_state
 
     line_speed = omega_r * 0.05
@@ -445,7 +445,7 @@ def measurement(stamp_ns: int, tension: float = 50.0, omega_u: float = 10.0,
 
 def command(stamp_ns: int, torques=(20.0, -20.0)):
     """A ``/r2r/command`` JointState (labelled torques M_u, M_r; layout of topics.py)."""
-    from r2r_control import topics
+    from r2r_control.dataio import topics
     from r2r_control.ros.node_runtime import labeled_vector
     return labeled_vector(stamp_ns, list(topics.COMMAND_NAMES), list(torques))
 
@@ -532,7 +532,7 @@ SIM_GROUPS = ("measurement", "truth", "estimate", "control")
 
 def final_diagnostics(bag: str, node: str) -> Dict[str, float]:
     """``{counter: value}`` of the last ``/r2r/<node>/diagnostics`` message in ``bag``."""
-    from r2r_control import bagio, topics
+    from r2r_control.dataio import bagio, topics
     d = bagio.read_bag(bag, [topics.DIAGNOSTICS[node]])[topics.DIAGNOSTICS[node]]
     return dict(zip(d.names, d.effort[-1]))
 
@@ -542,10 +542,10 @@ def assert_bag_equals_simulate(bag: str, param_files: Sequence[str], duration: f
     """Every column of ``groups`` in ``bag`` equals ``simulate()`` of the same parameters
     to 1e-12 (same shapes: no sample missing or extra)."""
     import numpy as np
-    from r2r_control import analysis
+    from r2r_control.dataio import run_data
     from r2r_control.core.simulation import simulate
     from stack_common import merged_params
-    bag_run = analysis.load_run(bag, allow_incomplete=True, warn=None)
+    bag_run = run_data.load_run(bag, allow_incomplete=True, warn=None)
     sim = simulate(merged_params(param_files, **{"loop.duration": duration}))
     for group in groups:
         a, b = getattr(bag_run, group), getattr(sim, group)

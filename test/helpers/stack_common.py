@@ -30,7 +30,7 @@ SCENARIO = CONFIG / "paper_scenario.yaml"
 CASES = ("smc_sat", "hgdob", "fuzzy")
 NODES = ("plant", "observer", "controller", "recorder")   # launcher.NODES
 
-from r2r_control import topics as _topics  # noqa: E402 (no rclpy import)
+from r2r_control.dataio import topics as _topics  # noqa: E402 (no rclpy import)
 from r2r_control.launcher import node_overrides  # noqa: E402,F401 (also S.node_overrides)
 
 if str(pathlib.Path(__file__).resolve().parent) not in sys.path:

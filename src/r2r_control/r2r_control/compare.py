@@ -34,6 +34,8 @@ import sys
 import time
 from typing import Dict, Optional, Sequence
 
+from r2r_control.errors import (  # noqa: F401 - also importable from here
+    ComparisonInterrupted, RunFailed)
 from .core import parameters as P
 from .core.simulation import simulate
 
@@ -56,14 +58,6 @@ SIGN_RUNS: Dict[str, Dict[str, str]] = {
 #: Exit status of the main job when every run was analysed but one or more ended early.
 EXIT_ENDED_EARLY = 3
 EXIT_INTERRUPTED = 130
-
-
-class RunFailed(RuntimeError):
-    """A run of the comparison failed (its launcher summary is the message)."""
-
-
-class ComparisonInterrupted(Exception):
-    """SIGINT/SIGTERM during a run of the comparison."""
 
 
 COLUMNS = (("tension_rms", "T RMS [N]"), ("tension_peak", "T peak [N]"),
@@ -110,7 +104,7 @@ def run_comparison(params: dict, runs: Dict[str, Dict[str, str]], output: str, *
     ``ended`` (if given) receives ``{run: reason}`` of those.  Raises :class:`RunFailed`
     for a run that failed (no usable bag) and :class:`ComparisonInterrupted` when the
     stack run was interrupted."""
-    from .analysis import load_run, write_result_bag
+    from .dataio.run_data import load_run, write_result_bag
 
     summaries: Dict[str, dict] = {}
     ended = {} if ended is None else ended
@@ -185,8 +179,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                         help="skip the figures (fig05..fig13, comparison.png, metrics.md)")
     parser.add_argument("--write-parameter-docs", metavar="FILE", default=None,
                         help="write the Markdown parameter reference and exit")
+    parser.add_argument("--write-parameter-groups", metavar="FILE", default=None,
+                        help="write the typed parameter groups (core/parameter_groups.py) and "
+                             "exit")
     args = parser.parse_args(argv)
 
+    if args.write_parameter_groups:
+        with open(args.write_parameter_groups, "w", encoding="utf-8") as fh:
+            fh.write(P.parameter_groups_source())
+        print(f"wrote {args.write_parameter_groups}")
+        return 0
     if args.write_parameter_docs:
         with open(args.write_parameter_docs, "w", encoding="utf-8") as fh:
             fh.write(P.parameters_markdown())

@@ -291,7 +291,7 @@ def end_status(bag_path: Optional[str]) -> Optional[Dict[str, Any]]:
     if not bag_path or not os.path.isdir(bag_path):
         return None
     try:
-        from . import bagio, topics
+        from .dataio import bagio, topics
 
         statuses = bagio.read_strings(bag_path, topics.STATUS)
         status = json.loads(statuses[-1][1]) if statuses else None

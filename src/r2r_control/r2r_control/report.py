@@ -7,8 +7,8 @@ Usage::
     ros2 run r2r_control report bags/paper_X/smc_sat bags/paper_X/hgdob \\
         bags/paper_X/fuzzy --output bags/paper_X/report
 
-Every bag (node stack or in-process, see :mod:`r2r_control.analysis`) is read with
-:func:`~r2r_control.analysis.load_run`; its label is the bag folder name unless
+Every bag (node stack or in-process, see :mod:`r2r_control.dataio.run_data`) is read with
+:func:`~r2r_control.dataio.run_data.load_run`; its label is the bag folder name unless
 ``--labels`` is given.  ``DIR`` receives
 
 * ``fig05_d_T.png``, ``fig06_d_u.png``, ``fig07_d_r.png``: the true lumped disturbance
@@ -33,7 +33,7 @@ Memory: one bag is held at full resolution at a time (``load_run``'s numpy array
 about 40 float64 columns per sample); after its metrics are computed only the
 decimated plot series are kept.
 
-Incomplete bags (:func:`~r2r_control.analysis.bag_completeness`: samples missing on a
+Incomplete bags (:func:`~r2r_control.dataio.run_data.bag_completeness`: samples missing on a
 signal topic, no end-of-run status, or the recorder's mark ``r2r.complete: false``) are
 never analysed silently: every problem is one ``WARNING: bag <path> is INCOMPLETE: ...``
 line on stderr, and every run's row in ``metrics.json`` has ``complete`` (also when
@@ -64,7 +64,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from . import bagio
+from .dataio import bagio
 from .cli_args import (OneLineParser, check_writable_output, integer, number,
                        one_line)
 from .core.metrics import json_safe, summarize, total_variation
@@ -222,7 +222,7 @@ def run_metrics(result: Any, transient: float = 0.5) -> Dict[str, Any]:
     Parameters
     ----------
     result : SimulationResult
-        A run with ``truth`` (e.g. from :func:`~r2r_control.analysis.load_run`).
+        A run with ``truth`` (e.g. from :func:`~r2r_control.dataio.run_data.load_run`).
     transient : float
         Errors, RMS and total variations are taken over ``t >= transient``, s.
 
@@ -250,7 +250,7 @@ def run_metrics(result: Any, transient: float = 0.5) -> Dict[str, Any]:
         * ``samples``, ``duration`` (s), ``end_reason``, ``missing_samples``;
         * with ``result.completeness`` (set by ``load_run``): ``complete``,
           ``missing``, ``incomplete_reasons``, ``ended_early``, ``end_reason``,
-          ``samples_expected`` (:meth:`~r2r_control.analysis.Completeness.fields`);
+          ``samples_expected`` (:meth:`~r2r_control.dataio.run_data.Completeness.fields`);
         * ``params``: the run's key parameters (:data:`KEY_PARAMS` and every
           ``plant.mismatch.*``; None where the bag has no run parameters).
     """
@@ -711,7 +711,7 @@ def report(bags: Sequence[str], output: str, labels: Optional[Sequence[str]] = N
     warn : callable or None
         The ``WARNING: bag <path> is INCOMPLETE: ...`` lines of incomplete bags, one
         per problem (default: printed on stderr; see
-        :func:`~r2r_control.analysis.load_run`).
+        :func:`~r2r_control.dataio.run_data.load_run`).
 
     Returns
     -------
@@ -722,7 +722,7 @@ def report(bags: Sequence[str], output: str, labels: Optional[Sequence[str]] = N
 
     Raises
     ------
-    r2r_control.bagio.BagError
+    r2r_control.dataio.bagio.BagError
         A bag cannot be read (``analysis.MissingTopic`` names a missing topic); nothing
         is written then.
     FileExistsError
@@ -731,7 +731,7 @@ def report(bags: Sequence[str], output: str, labels: Optional[Sequence[str]] = N
         Wrong number of labels, no bag, a ``transient`` that is not a finite time >= 0
         or ``max_points`` not an integer >= 4.
     """
-    from .analysis import load_run
+    from .dataio.run_data import load_run
 
     say = log or (lambda _line: None)
     bags = [str(b) for b in bags]

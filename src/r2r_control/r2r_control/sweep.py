@@ -85,6 +85,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Dict, Iterator, List, Mapping, Optional, Sequence, Tuple
 
+from r2r_control.errors import SweepError  # noqa: F401 - also importable from here
 from .cli_args import OneLineParser, check_writable_output, integer, number, one_line
 from .core import parameters as P
 from .core.metrics import json_safe
@@ -99,10 +100,6 @@ METRICS: Tuple[str, ...] = (
 #: Columns of the Markdown table (after the varied parameters).
 MD_METRICS: Tuple[str, ...] = ("tension_rms", "line_speed_rms", "torque_u_tv", "torque_r_tv")
 DEFAULT_OBJECTIVE = "tension_rms"
-
-
-class SweepError(ValueError):
-    """Bad sweep arguments (the CLI exits with status 2)."""
 
 
 # ----------------------------------------------------------------------------------------

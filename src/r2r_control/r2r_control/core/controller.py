@@ -49,6 +49,7 @@ from typing import Any, Mapping, NamedTuple, Optional, Protocol, Tuple
 
 from .model import R2RModel, R2RParameters
 from .observers import DisturbanceEstimate, ZERO_ESTIMATE
+from .parameter_groups import RunParameters
 from .plant import Measurement, sample_period
 from .safety import ResumeGuard, SafetyLimits, SafetySupervisor, supervise
 from .signals import PiecewiseLinear
@@ -85,15 +86,18 @@ class SMCGains:
     phi_r: float = 0.05
 
     @classmethod
+    def from_params(cls, p: RunParameters) -> "SMCGains":
+        """The gains of ``p.controller``."""
+        c = p.controller
+        bl = c.boundary_layer
+        return cls(k_T1=c.k_T1, k_T2=c.k_T2, k_u1=c.k_u1, k_u2=c.k_u2, k_r1=c.k_r1,
+                   k_r2=c.k_r2, switching=c.switching,
+                   phi_T=bl.tension, phi_u=bl.unwinder, phi_r=bl.rewinder)
+
+    @classmethod
     def from_flat(cls, params: Mapping[str, Any]) -> "SMCGains":
-        g = "controller."
-        return cls(k_T1=params[g + "k_T1"], k_T2=params[g + "k_T2"],
-                   k_u1=params[g + "k_u1"], k_u2=params[g + "k_u2"],
-                   k_r1=params[g + "k_r1"], k_r2=params[g + "k_r2"],
-                   switching=params[g + "switching"],
-                   phi_T=params[g + "boundary_layer.tension"],
-                   phi_u=params[g + "boundary_layer.unwinder"],
-                   phi_r=params[g + "boundary_layer.rewinder"])
+        """:meth:`from_params` of a flat parameter dict, as given."""
+        return cls.from_params(RunParameters.from_flat(params, check=False))
 
 
 class ControlOutput(NamedTuple):
@@ -185,16 +189,24 @@ class CascadedSMC(Controller):
         self._lim_r = nominal.rewinder.torque_limit
 
     @classmethod
+    def from_params(cls, p: RunParameters, safety: bool = True) -> "CascadedSMC":
+        """The controller of a run of ``p``, with the safety supervisor of ``p.safety``
+        unless ``safety`` is false."""
+        supervisor = None
+        if safety:
+            supervisor = SafetySupervisor(SafetyLimits.from_params(p),
+                                          sample_period(p.loop.rate_hz))
+        sp = p.setpoint
+        return cls(R2RParameters.from_params(p), SMCGains.from_params(p),
+                   PiecewiseLinear(sp.tension.times, sp.tension.values),
+                   PiecewiseLinear(sp.line_speed.times, sp.line_speed.values), supervisor)
+
+    @classmethod
     def from_flat(cls, params: Mapping[str, Any]) -> "CascadedSMC":
-        safety = None
-        if "safety.slack_tension" in params:
-            safety = SafetySupervisor(SafetyLimits.from_flat(params),
-                                      sample_period(params["loop.rate_hz"]))
-        return cls(R2RParameters.from_flat(params), SMCGains.from_flat(params),
-                   PiecewiseLinear(params["setpoint.tension.times"],
-                                   params["setpoint.tension.values"]),
-                   PiecewiseLinear(params["setpoint.line_speed.times"],
-                                   params["setpoint.line_speed.values"]), safety)
+        """:meth:`from_params` of a flat parameter dict, as given; without a safety
+        supervisor when the dict has no ``safety.*`` parameters."""
+        p = RunParameters.from_flat(params, check=False)
+        return cls.from_params(p, "safety.slack_tension" in params)
 
     def compute(self, m: Measurement,
                 estimate: Optional[DisturbanceEstimate] = None) -> ControlOutput:

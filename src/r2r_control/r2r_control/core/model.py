@@ -24,7 +24,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import Any, Mapping, NamedTuple, Optional, Tuple
+from typing import Any, Mapping, NamedTuple, Optional, Tuple, Union
+
+from .parameter_groups import RewinderGroup, RunParameters, UnwinderGroup
 
 TWO_PI = 2.0 * math.pi
 
@@ -104,28 +106,35 @@ class R2RParameters:
     rewinder: RollParameters
 
     @classmethod
-    def from_flat(cls, params: Mapping[str, Any]) -> "R2RParameters":
-        """Build the nominal parameter set from a flat parameter dict."""
+    def from_params(cls, p: RunParameters) -> "R2RParameters":
+        """Build the nominal parameter set from the groups ``p.web``, ``p.unwinder`` and
+        ``p.rewinder``."""
+        w = p.web
         web = WebParameters(
-            youngs_modulus=float(params["web.youngs_modulus"]),
-            width=float(params["web.width"]),
-            thickness=float(params["web.thickness"]),
-            density=float(params["web.density"]),
-            span_length=float(params["web.span_length"]),
-            entry_tension=float(params["web.entry_tension"]),
-            break_tension=float(params["web.break_tension"]),
+            youngs_modulus=float(w.youngs_modulus),
+            width=float(w.width),
+            thickness=float(w.thickness),
+            density=float(w.density),
+            span_length=float(w.span_length),
+            entry_tension=float(w.entry_tension),
+            break_tension=float(w.break_tension),
         )
 
-        def roll(name: str) -> RollParameters:
+        def roll(r: Union[UnwinderGroup, RewinderGroup]) -> RollParameters:
             return RollParameters(
-                initial_radius=float(params[f"{name}.initial_radius"]),
-                core_radius=float(params[f"{name}.core_radius"]),
-                core_inertia=float(params[f"{name}.core_inertia"]),
-                friction=float(params[f"{name}.friction"]),
-                torque_limit=float(params[f"{name}.torque_limit"]),
+                initial_radius=float(r.initial_radius),
+                core_radius=float(r.core_radius),
+                core_inertia=float(r.core_inertia),
+                friction=float(r.friction),
+                torque_limit=float(r.torque_limit),
             )
 
-        return cls(web=web, unwinder=roll("unwinder"), rewinder=roll("rewinder"))
+        return cls(web=web, unwinder=roll(p.unwinder), rewinder=roll(p.rewinder))
+
+    @classmethod
+    def from_flat(cls, params: Mapping[str, Any]) -> "R2RParameters":
+        """Build the nominal parameter set from a flat parameter dict, as given."""
+        return cls.from_params(RunParameters.from_flat(params, check=False))
 
     def with_mismatch(self, inertia_scale: float = 1.0, friction_scale: float = 1.0,
                       modulus_scale: float = 1.0) -> "R2RParameters":

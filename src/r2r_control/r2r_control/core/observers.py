@@ -48,11 +48,12 @@ from __future__ import annotations
 
 import math
 from operator import mul
-from typing import Any, Mapping, NamedTuple, Optional, Protocol, Sequence, Tuple
+from typing import Any, Mapping, NamedTuple, Optional, Protocol, Sequence, Tuple, Union
 
 import numpy as np
 
 from .model import R2RModel, R2RParameters
+from .parameter_groups import RunParameters, as_run_parameters
 from .plant import Measurement, sample_period
 
 
@@ -287,26 +288,25 @@ class FuzzyObserver(Observer):
         return DisturbanceEstimate(*out)
 
 
-def make_observer(params: Mapping[str, Any], kind: Optional[str] = None) -> Observer:
-    """Build the observer selected by ``observer.type`` (or ``kind``) from flat parameters."""
-    kind = kind or params["observer.type"]
-    period = sample_period(params["loop.rate_hz"])
+def make_observer(params: Union[RunParameters, Mapping[str, Any]],
+                  kind: Optional[str] = None) -> Observer:
+    """Build the observer selected by ``observer.type`` (or ``kind``) from the parameter
+    groups ``params`` (or a flat parameter dict, as given)."""
+    p = as_run_parameters(params, check=False)
+    kind = kind or p.observer.type
+    period = sample_period(p.loop.rate_hz)
     if kind == "none":
         return NullObserver()
     if kind == "hgdob":
-        return HighGainObserver(R2RParameters.from_flat(params), period,
-                                (params["observer.hgdob.eps_tension"],
-                                 params["observer.hgdob.eps_unwinder"],
-                                 params["observer.hgdob.eps_rewinder"]),
-                                params["observer.hgdob.discretization"])
+        hg = p.observer.hgdob
+        return HighGainObserver(R2RParameters.from_params(p), period,
+                                (hg.eps_tension, hg.eps_unwinder, hg.eps_rewinder),
+                                hg.discretization)
     if kind == "fuzzy":
-        f = "observer.fuzzy."
-        return FuzzyObserver(period, params[f + "rules"],
-                             (params[f + "range_tension"], params[f + "range_unwinder"],
-                              params[f + "range_rewinder"]),
-                             (params[f + "sigma_tension"], params[f + "sigma_unwinder"],
-                              params[f + "sigma_rewinder"]),
-                             (params[f + "bound_tension"], params[f + "bound_unwinder"],
-                              params[f + "bound_rewinder"]),
-                             params[f + "leakage"])
+        f = p.observer.fuzzy
+        return FuzzyObserver(period, f.rules,
+                             (f.range_tension, f.range_unwinder, f.range_rewinder),
+                             (f.sigma_tension, f.sigma_unwinder, f.sigma_rewinder),
+                             (f.bound_tension, f.bound_unwinder, f.bound_rewinder),
+                             f.leakage)
     raise ValueError(f"unknown observer type {kind!r} (expected hgdob, fuzzy or none)")

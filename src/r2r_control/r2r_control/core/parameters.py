@@ -22,6 +22,8 @@ import re
 from dataclasses import dataclass
 from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 
+from r2r_control.errors import ParameterError  # noqa: F401 - also importable from here
+
 # Parameter types, named after rcl_interfaces/ParameterType.
 DOUBLE = "double"
 INTEGER = "integer"
@@ -565,15 +567,6 @@ def defaults(specs: Iterable[ParamSpec] = ALL_PARAMS) -> Dict[str, Any]:
     return {p.name: (list(p.default) if p.type == DOUBLE_ARRAY else p.default) for p in specs}
 
 
-class ParameterError(ValueError):
-    """A parameter set was refused; ``errors`` lists every reason."""
-
-    def __init__(self, errors: List[str], source: str = ""):
-        self.errors = list(errors)
-        where = f" in {source}" if source else ""
-        super().__init__(f"invalid parameters{where}:\n  " + "\n  ".join(self.errors))
-
-
 # -----------------------------------------------------------------------------------
 # Discrete-time stability of the sampled loop (derivation: docs/discrete_stability.md)
 # -----------------------------------------------------------------------------------
@@ -976,7 +969,12 @@ def parameters_markdown() -> str:
              "Every node declares its table with these descriptors (type, unit, range); the "
              "recorder declares all of them so that a bag holds the run's full parameter set.",
              "*run time*: may be changed with `ros2 param set` while the node runs (takes "
-             "effect at the next sample); other parameters are fixed for a run.", ""]
+             "effect at the next sample); other parameters are fixed for a run.",
+             "The code reads them typed: the same table generates "
+             "`r2r_control/core/parameter_groups.py` (`python -m r2r_control.compare "
+             "--write-parameter-groups FILE`), one frozen dataclass per group, so that "
+             "`RunParameters.from_flat(flat)` (validated) is read as "
+             "`p.controller.boundary_layer.tension`.", ""]
     for group, specs in GROUPS.items():
         nodes = ", ".join(users[group]) or "recorder"
         lines += [f"## {group} (declared by: {nodes})", "",
@@ -989,3 +987,266 @@ def parameters_markdown() -> str:
                          f"{p.range_text()} | {'yes' if p.runtime else 'no'} | {desc} |")
         lines.append("")
     return "\n".join(lines)
+
+
+# -----------------------------------------------------------------------------------
+# Typed parameter groups (core/parameter_groups.py is generated from the table)
+# -----------------------------------------------------------------------------------
+
+#: Where :func:`parameter_groups_source` is written, relative to the repository root.
+PARAMETER_GROUPS_FILE = "src/r2r_control/r2r_control/core/parameter_groups.py"
+#: Attribute names the generated classes use themselves (a segment of that name gets a
+#: trailing underscore, as a Python keyword does).
+_RESERVED_ATTRIBUTES = frozenset({"from_flat", "to_flat"})
+_PY_TYPES = {DOUBLE: "float", INTEGER: "int", BOOL: "bool", STRING: "str",
+             DOUBLE_ARRAY: "Tuple[float, ...]"}
+
+
+def _attribute_name(segment: str, name: str) -> str:
+    import keyword     # local: only the generator needs it
+    if not segment.isidentifier():
+        raise ValueError(f"{name}: segment {segment!r} is not a Python identifier")
+    if keyword.iskeyword(segment) or segment in _RESERVED_ATTRIBUTES:
+        return segment + "_"
+    return segment
+
+
+def _group_tree() -> Dict[str, Any]:
+    """The dotted names as a tree: {attribute: ParamSpec or subtree}, in table order."""
+    tree: Dict[str, Any] = {}
+    for spec in ALL_PARAMS:
+        *path, leaf = [_attribute_name(s, spec.name) for s in spec.name.split(".")]
+        node = tree
+        for seg in path:
+            node = node.setdefault(seg, {})
+            if isinstance(node, ParamSpec):
+                raise ValueError(f"{spec.name}: {node.name} is a parameter, not a group")
+        if leaf in node:
+            raise ValueError(f"{spec.name}: attribute {leaf!r} of its group is taken")
+        node[leaf] = spec
+    return tree
+
+
+def _class_name(path: Sequence[str]) -> str:
+    if not path:
+        return "RunParameters"
+    return "".join(w[:1].upper() + w[1:] for seg in path for w in seg.split("_") if w) + "Group"
+
+
+def parameter_groups_source() -> str:
+    """Python source of ``core/parameter_groups.py``: one frozen dataclass per group of
+    the dotted names and :class:`RunParameters` at their root (a test checks that the
+    committed file is this text)."""
+    import textwrap    # local: only the generator needs it
+
+    users = {g: [n for n, groups in NODE_GROUPS.items() if g in groups and n != "recorder"]
+             for g in GROUPS}
+    table_group = {p.name.split(".")[0]: g for g, specs in GROUPS.items() for p in specs}
+    classes: List[List[str]] = []
+    seen: Dict[str, str] = {}
+
+    def emit(path: Tuple[str, ...], node: Dict[str, Any]) -> str:
+        name = _class_name(path)
+        dotted = ".".join(path)
+        if name in seen:
+            raise ValueError(f"groups {seen[name]!r} and {dotted!r} would both be {name}")
+        seen[name] = dotted
+        body: List[str] = []
+        for attr, item in node.items():
+            if isinstance(item, ParamSpec):
+                unit = "" if item.unit in ("", "-") else f"[{item.unit}] "
+                when = "run time" if item.runtime else "fixed for a run"
+                text = f"{unit}{item.description} Allowed: {item.range_text()}; {when}."
+                body += textwrap.wrap(text, 100, initial_indent="    #: ",
+                                      subsequent_indent="    #: ", break_long_words=False,
+                                      break_on_hyphens=False)
+                body.append(f'    {attr}: {_PY_TYPES[item.type]} = _param("{item.name}")')
+            else:
+                sub = emit(path + (attr,), item)
+                body.append(f"    {attr}: {sub} = _group({sub})")
+        if not path:
+            doc = ['    """Every parameter of the stack, one typed group per dotted prefix:',
+                   "    ``observer.hgdob.eps_tension`` is ``p.observer.hgdob.eps_tension``.",
+                   "",
+                   "    Build it with :meth:`from_flat` (validates); a group built or "
+                   "replaced directly",
+                   "    (``dataclasses.replace``) checks its value ranges (not the "
+                   "cross-parameter",
+                   "    constraints).",
+                   '    """']
+        elif len(path) == 1:
+            g = table_group[path[0]]
+            nodes = ", ".join(users[g]) or "recorder"
+            doc = [f'    """Parameters ``{dotted}.*`` (table group ``{g}``).', "",
+                   f"    Declared by: {nodes}.", '    """']
+        else:
+            doc = [f'    """Parameters ``{dotted}.*``."""']
+        lines = ["@dataclass(frozen=True)", f"class {name}:"] + doc + [""] + body
+        lines += ["", "    def __post_init__(self) -> None:", "        _check(self)"]
+        if not path:
+            lines += _RUN_PARAMETERS_METHODS
+        classes.append(lines)
+        return name
+
+    emit((), _group_tree())
+    out = list(_GROUPS_HEADER)
+    for lines in classes:
+        out += ["", ""] + lines
+    out += ["", ""] + _GROUPS_FOOTER
+    return "\n".join(out) + "\n"
+
+
+_GROUPS_HEADER = [
+    '"""Typed parameter groups of the R2R stack (no ROS import), generated from the table.',
+    "",
+    "Do not edit: this file is written from ``core/parameters.py`` (the single source of "
+    "every",
+    "parameter) by ``python -m r2r_control.compare --write-parameter-groups",
+    f"{PARAMETER_GROUPS_FILE}``, and a test checks that it is up to date.",
+    "",
+    "One frozen dataclass per dotted prefix of the parameter names, nested as the names are:",
+    "``controller.boundary_layer.tension`` is ``p.controller.boundary_layer.tension`` of a",
+    ":class:`RunParameters` ``p``.  Every field is typed from its ParamSpec (double: float,",
+    "integer: int, bool, string: str, double_array: tuple of float) and carries the unit,",
+    "description and range of the table in its comment.  A misspelt attribute is an",
+    "AttributeError where it is read; a value out of range is a ParameterError naming the",
+    "parameter where the group is built (:meth:`RunParameters.from_flat` runs",
+    ":func:`~r2r_control.core.parameters.validate`, cross-parameter constraints included).",
+    '"""',
+    "",
+    "from __future__ import annotations",
+    "",
+    "import dataclasses",
+    "from dataclasses import dataclass, field",
+    "from typing import Any, Dict, Mapping, Tuple, Union",
+    "",
+    "from .parameters import (ALL_PARAMS, DOUBLE, DOUBLE_ARRAY, INTEGER, SPECS, ParameterError,",
+    "                         ParamSpec, defaults, validate)",
+    "",
+    "",
+    "def _param(name: str) -> Any:",
+    '    """A field holding parameter ``name``."""',
+    '    return field(metadata={"param": name})',
+    "",
+    "",
+    "def _group(cls: type) -> Any:",
+    '    """A field holding the group ``cls``."""',
+    '    return field(metadata={"group": cls})',
+    "",
+    "",
+    "def _check(group: Any) -> None:",
+    '    """Refuse values outside their table range (a group built or replaced directly);',
+    '    arrays are stored as tuples so that a frozen group stays unchanged."""',
+    "    errors = []",
+    "    for f in dataclasses.fields(group):",
+    "        value = getattr(group, f.name)",
+    '        if "group" in f.metadata:',
+    '            cls = f.metadata["group"]',
+    "            if not isinstance(value, cls):",
+    '                raise TypeError(f"{type(group).__name__}.{f.name} must be a {cls.__name__}, "',
+    '                                f"got {type(value).__name__}")',
+    "            continue",
+    '        spec = SPECS[f.metadata["param"]]',
+    "        reason = spec.check(value)",
+    "        if reason:",
+    '            errors.append(f"{spec.name} = {value!r}: {reason} "',
+    '                          f"(allowed: {spec.range_text()})")',
+    "        elif spec.type == DOUBLE_ARRAY and not isinstance(value, tuple):",
+    "            object.__setattr__(group, f.name, tuple(value))",
+    "    if errors:",
+    "        raise ParameterError(errors)",
+    "",
+    "",
+    "def _typed(spec: ParamSpec, value: Any) -> Any:",
+    '    """A (coerced) value as its field type: the same number, never rounded."""',
+    "    if spec.type == DOUBLE:",
+    "        return float(value)",
+    "    if spec.type == INTEGER:",
+    "        return int(value)",
+    "    if spec.type == DOUBLE_ARRAY:",
+    "        return tuple(float(v) for v in value)",
+    "    return value",
+    "",
+    "",
+    "def _build(cls: type, values: Mapping[str, Any], check: bool) -> Any:",
+    '    """Group ``cls`` (and its subgroups) from a complete flat dict; ``check`` false:',
+    '    without the range checks of ``__post_init__``."""',
+    "    kwargs = {}",
+    "    for f in dataclasses.fields(cls):",
+    '        if "group" in f.metadata:',
+    '            kwargs[f.name] = _build(f.metadata["group"], values, check)',
+    "        else:",
+    '            spec = SPECS[f.metadata["param"]]',
+    "            kwargs[f.name] = _typed(spec, values[spec.name])",
+    "    if check:",
+    "        return cls(**kwargs)",
+    "    group = object.__new__(cls)",
+    "    for name, value in kwargs.items():",
+    "        object.__setattr__(group, name, value)",
+    "    return group",
+    "",
+    "",
+    "def _flatten(group: Any, out: Dict[str, Any]) -> None:",
+    "    for f in dataclasses.fields(group):",
+    "        value = getattr(group, f.name)",
+    '        if "group" in f.metadata:',
+    "            _flatten(value, out)",
+    "        else:",
+    '            out[f.metadata["param"]] = list(value) if isinstance(value, tuple) else value',
+]
+
+_RUN_PARAMETERS_METHODS = [
+    "",
+    "    @classmethod",
+    "    def from_flat(cls, params: Mapping[str, Any], check: bool = True) -> RunParameters:",
+    '        """Validate a flat ``{name: value}`` parameter dict and build the groups.',
+    "",
+    "        Parameters",
+    "        ----------",
+    "        params : mapping of str to Any",
+    "            A complete parameter set or a node's own table (``node_table``).  Only the",
+    "            names given are validated, cross-parameter constraints among them included,",
+    "            exactly as the node validated its table; the names not given take their",
+    "            table default (a node never reads them); names not in the table are",
+    "            ignored.",
+    "        check : bool",
+    "            False: the values given are only converted to their field types (an",
+    "            integer for a double is accepted), not checked, as the flat readers",
+    "            ``from_flat`` of the core did before the groups: for parameters validated",
+    "            already (``declare_table``, ``simulate``) and for a model built beyond",
+    "            the table's bounds on purpose.",
+    "",
+    "        Returns",
+    "        -------",
+    "        RunParameters",
+    "",
+    "        Raises",
+    "        ------",
+    "        ParameterError",
+    "            Naming every parameter that is out of range, of the wrong type, or",
+    "            violates a cross-parameter constraint.",
+    '        """',
+    "        given = [s for s in ALL_PARAMS if s.name in params]",
+    "        if check:",
+    "            values = validate(params, given)",
+    "        else:",
+    "            values = {s.name: s.coerce(params[s.name]) for s in given}",
+    "        return _build(cls, {**defaults(), **values}, check)",
+    "",
+    "    def to_flat(self) -> Dict[str, Any]:",
+    '        """The flat ``{name: value}`` dict, in table order (arrays as lists, as',
+    '        :func:`~r2r_control.core.parameters.validate` returns them)."""',
+    "        out: Dict[str, Any] = {}",
+    "        _flatten(self, out)",
+    "        return {s.name: out[s.name] for s in ALL_PARAMS}",
+]
+
+_GROUPS_FOOTER = [
+    "def as_run_parameters(params: Union[RunParameters, Mapping[str, Any]],",
+    "                      check: bool = True) -> RunParameters:",
+    '    """``params`` itself if it is a :class:`RunParameters`, else',
+    '    ``RunParameters.from_flat(params, check)``."""',
+    "    if isinstance(params, RunParameters):",
+    "        return params",
+    "    return RunParameters.from_flat(params, check)",
+]

@@ -30,11 +30,12 @@ W_ud/W_rd = speed references) so that every tool reads PI runs like SMC runs.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping, Optional
+from typing import Any, Mapping, Optional, Union
 
 from .controller import CascadedSMC, ControlOutput, Controller
 from .model import R2RModel, R2RParameters
 from .observers import DisturbanceEstimate
+from .parameter_groups import RunParameters, as_run_parameters
 from .plant import Measurement, sample_period
 from .safety import ResumeGuard, SafetyLimits, SafetySupervisor, supervise
 from .signals import PiecewiseLinear
@@ -50,10 +51,15 @@ class PIGains:
     ki_speed: float = 2500.0
 
     @classmethod
+    def from_params(cls, p: RunParameters) -> "PIGains":
+        """The gains of ``p.controller.pi``."""
+        g = p.controller.pi
+        return cls(g.kp_tension, g.ki_tension, g.kp_speed, g.ki_speed)
+
+    @classmethod
     def from_flat(cls, params: Mapping[str, Any]) -> "PIGains":
-        g = "controller.pi."
-        return cls(params[g + "kp_tension"], params[g + "ki_tension"],
-                   params[g + "kp_speed"], params[g + "ki_speed"])
+        """:meth:`from_params` of a flat parameter dict, as given."""
+        return cls.from_params(RunParameters.from_flat(params, check=False))
 
 
 class PIController(Controller):
@@ -87,16 +93,23 @@ class PIController(Controller):
         self.last_torques = (0.0, 0.0)
 
     @classmethod
+    def from_params(cls, p: RunParameters, safety: bool = True) -> "PIController":
+        """The controller of a run of ``p``, with the safety supervisor of ``p.safety``
+        unless ``safety`` is false."""
+        period = sample_period(p.loop.rate_hz)
+        supervisor = SafetySupervisor(SafetyLimits.from_params(p), period) if safety else None
+        sp = p.setpoint
+        return cls(R2RParameters.from_params(p), PIGains.from_params(p),
+                   PiecewiseLinear(sp.tension.times, sp.tension.values),
+                   PiecewiseLinear(sp.line_speed.times, sp.line_speed.values), period,
+                   supervisor)
+
+    @classmethod
     def from_flat(cls, params: Mapping[str, Any]) -> "PIController":
-        period = sample_period(params["loop.rate_hz"])
-        safety = None
-        if "safety.slack_tension" in params:
-            safety = SafetySupervisor(SafetyLimits.from_flat(params), period)
-        return cls(R2RParameters.from_flat(params), PIGains.from_flat(params),
-                   PiecewiseLinear(params["setpoint.tension.times"],
-                                   params["setpoint.tension.values"]),
-                   PiecewiseLinear(params["setpoint.line_speed.times"],
-                                   params["setpoint.line_speed.values"]), period, safety)
+        """:meth:`from_params` of a flat parameter dict, as given; without a safety
+        supervisor when the dict has no ``safety.*`` parameters."""
+        p = RunParameters.from_flat(params, check=False)
+        return cls.from_params(p, "safety.slack_tension" in params)
 
     def compute(self, m: Measurement,
                 estimate: Optional[DisturbanceEstimate] = None) -> ControlOutput:
@@ -161,11 +174,15 @@ class PIController(Controller):
                              dW_rd, T_ref, v_ref, M_u_raw, M_r_raw, safe)
 
 
-def make_controller(params: Mapping[str, Any]) -> Controller:
-    """The controller selected by ``controller.type``: the cascaded SMC or the PI baseline."""
-    kind = params.get("controller.type", "smc")
+def make_controller(params: Union[RunParameters, Mapping[str, Any]]) -> Controller:
+    """The controller selected by ``controller.type``: the cascaded SMC or the PI baseline,
+    from the parameter groups ``params`` or a flat parameter dict (as given; without a
+    safety supervisor when it has no ``safety.*`` parameters)."""
+    safety = isinstance(params, RunParameters) or "safety.slack_tension" in params
+    p = as_run_parameters(params, check=False)
+    kind = p.controller.type
     if kind == "pi":
-        return PIController.from_flat(params)
+        return PIController.from_params(p, safety)
     if kind == "smc":
-        return CascadedSMC.from_flat(params)
+        return CascadedSMC.from_params(p, safety)
     raise ValueError(f"unknown controller type {kind!r} (expected smc or pi)")

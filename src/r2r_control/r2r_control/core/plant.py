@@ -36,6 +36,7 @@ from typing import Any, Dict, Mapping, NamedTuple, Optional, Tuple
 import numpy as np
 
 from .model import R2RModel, R2RParameters
+from .parameter_groups import RunParameters
 from .signals import Sinusoid
 
 
@@ -125,23 +126,30 @@ class PlantConfig:
         return int(round(self.period * 1e9))
 
     @classmethod
-    def from_flat(cls, params: Mapping[str, Any]) -> "PlantConfig":
-        nominal = R2RParameters.from_flat(params)
+    def from_params(cls, p: RunParameters) -> "PlantConfig":
+        """The plant of a run: ``p.web``, the rolls, ``p.loop``, ``p.plant``, ``p.disturbance``."""
+        nominal = R2RParameters.from_params(p)
+        pl, d = p.plant, p.disturbance
         true = nominal.with_mismatch(
-            inertia_scale=params["plant.mismatch.inertia_scale"],
-            friction_scale=params["plant.mismatch.friction_scale"],
-            modulus_scale=params["plant.mismatch.modulus_scale"])
-        return cls(nominal=nominal, true=true, period=sample_period(params["loop.rate_hz"]),
-                   substeps=int(params["plant.substeps"]),
-                   initial_tension=params["plant.initial_tension"],
-                   initial_line_speed=params["plant.initial_line_speed"],
-                   d_T=Sinusoid.from_flat(params, "tension"),
-                   d_u=Sinusoid.from_flat(params, "unwinder"),
-                   d_r=Sinusoid.from_flat(params, "rewinder"),
-                   tension_noise_std=params["plant.noise.tension_std"],
-                   speed_noise_std=params["plant.noise.speed_std"],
-                   noise_seed=int(params["plant.noise.seed"]),
-                   break_time=float(params["plant.break_time"]))
+            inertia_scale=pl.mismatch.inertia_scale,
+            friction_scale=pl.mismatch.friction_scale,
+            modulus_scale=pl.mismatch.modulus_scale)
+        return cls(nominal=nominal, true=true, period=sample_period(p.loop.rate_hz),
+                   substeps=int(pl.substeps),
+                   initial_tension=pl.initial_tension,
+                   initial_line_speed=pl.initial_line_speed,
+                   d_T=Sinusoid.from_group(d.tension),
+                   d_u=Sinusoid.from_group(d.unwinder),
+                   d_r=Sinusoid.from_group(d.rewinder),
+                   tension_noise_std=pl.noise.tension_std,
+                   speed_noise_std=pl.noise.speed_std,
+                   noise_seed=int(pl.noise.seed),
+                   break_time=float(pl.break_time))
+
+    @classmethod
+    def from_flat(cls, params: Mapping[str, Any]) -> "PlantConfig":
+        """:meth:`from_params` of a flat parameter dict, as given."""
+        return cls.from_params(RunParameters.from_flat(params, check=False))
 
 
 class Plant:

@@ -22,6 +22,8 @@ import math
 from dataclasses import dataclass
 from typing import Any, Mapping, Optional, Tuple
 
+from .parameter_groups import RunParameters
+
 
 @dataclass
 class SafetyLimits:
@@ -40,18 +42,24 @@ class SafetyLimits:
     resume_fade_time: float = 0.1
 
     @classmethod
+    def from_params(cls, p: RunParameters) -> "SafetyLimits":
+        """The limits of ``p.safety``."""
+        s = p.safety
+        return cls(slack_tension=s.slack_tension, slack_time=s.slack_time,
+                   torque_ramp=s.torque_ramp,
+                   max_roll_speed=s.max_roll_speed,
+                   min_tension=s.min_tension,
+                   measurement_timeout=s.measurement_timeout,
+                   resume_tension_rate=s.resume_tension_rate,
+                   resume_tension_band=s.resume_tension_band,
+                   resume_torque_rate=s.resume_torque_rate,
+                   resume_takeup_time=s.resume_takeup_time,
+                   resume_fade_time=s.resume_fade_time)
+
+    @classmethod
     def from_flat(cls, params: Mapping[str, Any]) -> "SafetyLimits":
-        s = "safety."
-        return cls(slack_tension=params[s + "slack_tension"], slack_time=params[s + "slack_time"],
-                   torque_ramp=params[s + "torque_ramp"],
-                   max_roll_speed=params[s + "max_roll_speed"],
-                   min_tension=params[s + "min_tension"],
-                   measurement_timeout=params[s + "measurement_timeout"],
-                   resume_tension_rate=params[s + "resume_tension_rate"],
-                   resume_tension_band=params[s + "resume_tension_band"],
-                   resume_torque_rate=params[s + "resume_torque_rate"],
-                   resume_takeup_time=params[s + "resume_takeup_time"],
-                   resume_fade_time=params[s + "resume_fade_time"])
+        """:meth:`from_params` of a flat parameter dict, as given."""
+        return cls.from_params(RunParameters.from_flat(params, check=False))
 
 
 def check_measurement(m, limits: SafetyLimits) -> Optional[str]:

@@ -5,7 +5,13 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass
-from typing import Sequence, Tuple
+from typing import Any, Mapping, Sequence, Tuple, Union
+
+from .parameter_groups import (DisturbanceRewinderGroup, DisturbanceTensionGroup,
+                               DisturbanceUnwinderGroup, RunParameters)
+
+DisturbanceChannel = Union[DisturbanceTensionGroup, DisturbanceUnwinderGroup,
+                           DisturbanceRewinderGroup]
 
 
 class PiecewiseLinear:
@@ -67,9 +73,13 @@ class Sinusoid:
         return self.amplitude * self.frequency * math.cos(self.frequency * t + self.phase)
 
     @classmethod
-    def from_flat(cls, params, channel: str) -> "Sinusoid":
-        base = f"disturbance.{channel}"
-        return cls(amplitude=float(params[f"{base}.amplitude"]),
-                   frequency=float(params[f"{base}.frequency"]),
-                   phase=float(params[f"{base}.phase"]),
-                   offset=float(params[f"{base}.offset"]))
+    def from_group(cls, d: DisturbanceChannel) -> "Sinusoid":
+        """The disturbance of one channel, e.g. ``Sinusoid.from_group(p.disturbance.tension)``."""
+        return cls(amplitude=float(d.amplitude), frequency=float(d.frequency),
+                   phase=float(d.phase), offset=float(d.offset))
+
+    @classmethod
+    def from_flat(cls, params: Mapping[str, Any], channel: str) -> "Sinusoid":
+        """The disturbance of ``channel`` (tension, unwinder or rewinder) of a flat dict."""
+        p = RunParameters.from_flat(params, check=False)
+        return cls.from_group(getattr(p.disturbance, channel))

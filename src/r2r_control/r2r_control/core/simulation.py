@@ -21,6 +21,7 @@ import numpy as np
 
 from . import parameters as P
 from .controller import ControlOutput
+from .parameter_groups import RunParameters
 from .pi_controller import make_controller
 from .metrics import summarize
 from .observers import ESTIMATE_LABELS, Surfaces, make_observer
@@ -125,10 +126,11 @@ def simulate(params: Optional[Mapping[str, Any]] = None, **overrides: Any) -> Si
     for key, value in overrides.items():
         flat[key.replace("__", ".")] = value
     flat = P.validate(flat)
+    p = RunParameters.from_flat(flat)
 
-    plant = Plant(PlantConfig.from_flat(flat))
-    observer = make_observer(flat)
-    controller = make_controller(flat)
+    plant = Plant(PlantConfig.from_params(p))
+    observer = make_observer(p)
+    controller = make_controller(p)
     lim_u = controller._lim_u
     lim_r = controller._lim_r
     # one nominal model for observer, controller and the plant's truth: they ask for the

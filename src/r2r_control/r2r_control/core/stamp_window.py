@@ -34,6 +34,7 @@ from __future__ import annotations
 
 from typing import Any, Mapping, Optional, Tuple
 
+from r2r_control.core.parameter_groups import RunParameters
 from r2r_control.core.plant import sample_period
 
 #: Counter labels of the three kinds of refused stamp (in the nodes' diagnostics).
@@ -77,10 +78,16 @@ class StampWindow:
         self.resyncs = 0                        # continuing the one before
 
     @classmethod
+    def from_params(cls, p: RunParameters) -> "StampWindow":
+        """The window of a run of ``p`` (``p.loop``)."""
+        loop = p.loop
+        return cls(_period_ns(loop.rate_hz), _n_steps(loop.duration, loop.rate_hz),
+                   loop.mode == "lockstep", loop.stamp_window)
+
+    @classmethod
     def from_flat(cls, params: Mapping[str, Any]) -> "StampWindow":
-        """The window of a run of ``params`` (``loop.*``)."""
-        return cls(period_ns(params), n_steps(params), params["loop.mode"] == "lockstep",
-                   params["loop.stamp_window"])
+        """The window of a run of flat ``params`` (``loop.*``, as given)."""
+        return cls.from_params(RunParameters.from_flat(params, check=False))
 
     def check(self, stamp_ns: Optional[int], wall_s: float) -> Optional[Tuple[str, str]]:
         """None when ``stamp_ns`` may be a sample of this run; else (counter label,
@@ -134,14 +141,22 @@ class StampWindow:
         return refused
 
 
+def _period_ns(rate_hz: float) -> int:
+    return int(round(sample_period(rate_hz) * 1e9))
+
+
+def _n_steps(duration: float, rate_hz: float) -> int:
+    return int(round(duration * rate_hz))
+
+
 def period_ns(params: Mapping[str, Any]) -> int:
-    """The sample period of ``params``, integer ns (as ``PlantConfig.period_ns``)."""
-    return int(round(sample_period(params["loop.rate_hz"]) * 1e9))
+    """The sample period of flat ``params``, integer ns (as ``PlantConfig.period_ns``)."""
+    return _period_ns(params["loop.rate_hz"])
 
 
 def n_steps(params: Mapping[str, Any]) -> int:
-    """Samples of a run of ``params`` after sample 0 (as the plant counts them)."""
-    return int(round(params["loop.duration"] * params["loop.rate_hz"]))
+    """Samples of a run of flat ``params`` after sample 0 (as the plant counts them)."""
+    return _n_steps(params["loop.duration"], params["loop.rate_hz"])
 
 
 def outside_run(stamp_ns: Optional[int], period: int,

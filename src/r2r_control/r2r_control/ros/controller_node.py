@@ -46,7 +46,7 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from r2r_control import topics
+from r2r_control.dataio import topics
 from r2r_control.core.controller import SMCGains
 from r2r_control.core.pi_controller import PIController, PIGains, make_controller
 from r2r_control.core.observers import ZERO_ESTIMATE

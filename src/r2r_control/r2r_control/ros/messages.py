@@ -1,13 +1,13 @@
 """Conversions between the core's NamedTuples and the stack's JointState messages.
 
-Layouts are documented in :mod:`r2r_control.topics`.  Every ``*_from_msg`` function
+Layouts are documented in :mod:`r2r_control.dataio.topics`.  Every ``*_from_msg`` function
 checks the layout and that every value is finite, and raises :class:`BadMessage`
 with the reason otherwise, so a node can keep its last good state and count the event
 instead of propagating a NaN.
 
 The nodes move serialized bytes (``raw=True`` subscriptions, ``publish(bytes)``): each
 topic's layout is fixed, so :class:`TopicCodec` packs and unpacks the stamp and the
-values with one ``struct`` call (:mod:`r2r_control.cdr`), a few microseconds where
+values with one ``struct`` call (:mod:`r2r_control.dataio.cdr`), a few microseconds where
 rclpy's conversion between CDR and Python message objects costs tens of microseconds
 per message (``python -m r2r_control.bench --sections transport`` prints both).  A
 buffer that does not have the expected layout, or holds a non-finite value, goes the
@@ -29,17 +29,14 @@ from typing import Optional, Sequence, Tuple
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 
-from r2r_control import topics
-from r2r_control.cdr import JointStateCodec, joint_state_layout
+from r2r_control.errors import BadMessage  # noqa: F401 - also importable from here
+from r2r_control.dataio import topics
+from r2r_control.dataio.cdr import JointStateCodec, joint_state_layout
 from r2r_control.core.controller import INTERNAL_LABELS, ControlOutput
 from r2r_control.core.observers import ESTIMATE_LABELS, DisturbanceEstimate, Surfaces
 from r2r_control.core.plant import Measurement, Truth, stamp_seconds
 from r2r_control.ros import run_identity
 from r2r_control.ros.node_runtime import labeled_vector, make_joint_state, stamp_to_ns
-
-
-class BadMessage(ValueError):
-    """A received message does not have the expected layout or holds non-finite values."""
 
 
 def _finite(values: Sequence[float], what: str) -> None:

@@ -52,7 +52,7 @@ from rclpy.task import Future
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from r2r_control import topics
+from r2r_control.dataio import topics
 from r2r_control.core.parameters import ParameterError
 from r2r_control.ros import early_signals as _early_signals
 from r2r_control.ros import run_identity
@@ -391,7 +391,7 @@ class HistoryPublisher:
     ``publish(raw)`` publishes the serialized message and files it by its stamp; a
     sample re-published with the same stamp keeps one entry.  :meth:`repair` re-sends
     stored samples on ``topics.repair_topic(topic)`` when the recorder asks for samples
-    DDS did not deliver to it (see :mod:`r2r_control.topics`).  Every other attribute is
+    DDS did not deliver to it (see :mod:`r2r_control.dataio.topics`).  Every other attribute is
     the wrapped rclpy publisher's.
     """
 

@@ -22,7 +22,7 @@ from typing import Any, Dict, Optional
 
 from sensor_msgs.msg import JointState
 
-from r2r_control import topics
+from r2r_control.dataio import topics
 from r2r_control.core.observers import FuzzyObserver, HighGainObserver, make_observer
 from r2r_control.core.parameters import node_table
 from r2r_control.core.safety import SafetyLimits, check_measurement

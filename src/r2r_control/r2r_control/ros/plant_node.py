@@ -44,7 +44,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from r2r_control import topics
+from r2r_control.dataio import topics
 from r2r_control.core.metrics import percentile
 from r2r_control.core.parameters import node_table
 from r2r_control.core.plant import Plant, PlantConfig

@@ -6,7 +6,7 @@ signal topic, each k of the run is either recorded or known never to have been
 published (a sample the plant dropped on purpose, a measurement the controller never
 received in real time).  :class:`Coverage` keeps that per topic in one byte per sample;
 :func:`ranges` turns index lists into the inclusive ranges the repair protocol uses
-(:mod:`r2r_control.topics`).
+(:mod:`r2r_control.dataio.topics`).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """``recorder``: writes a run to a rosbag2 bag with the pure-Python ``rosbags`` library.
 
-Records every topic of the stack (``r2r_control.topics.RECORDED_TOPICS``) as the
+Records every topic of the stack (``r2r_control.dataio.topics.RECORDED_TOPICS``) as the
 serialized bytes received (raw subscriptions: nothing is decoded or re-encoded), with
 its real type and offered QoS, plus the run's full parameter set (``/r2r/run_parameters``
 and the bag metadata), so that a bag alone says how it was made.  MCAP storage by
@@ -74,8 +74,8 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from r2r_control import topics
-from r2r_control.bagio import BagError, BagWriter
+from r2r_control.dataio import topics
+from r2r_control.dataio.bagio import BagError, BagWriter
 from r2r_control.core.parameters import ParameterError, node_table
 from r2r_control.core.plant import PlantConfig
 from r2r_control.core.stamp_window import StampWindow, n_steps

@@ -27,7 +27,7 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from r2r_control import topics
+from r2r_control.dataio import topics
 from r2r_control.ros.node_runtime import QOS_LATCHED, QOS_REPAIR, QOS_REPAIR_CONTROL
 
 

@@ -76,7 +76,8 @@ import sys
 import time
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
-from r2r_control import bagio, topics
+from r2r_control.errors import ReplayError  # noqa: F401 - also importable from here
+from r2r_control.dataio import bagio, topics
 from r2r_control.cli_args import OneLineParser, integer, number, one_line
 
 DEFAULT_TOPICS = (topics.MEASUREMENT, topics.TRUTH, topics.CLOCK)
@@ -87,10 +88,6 @@ DEFAULT_DEPTH = 10000
 _STAMP_LE = struct.Struct("<iI")
 _STAMP_BE = struct.Struct(">iI")
 _CLOCK_HEADER = b"\x00\x01\x00\x00"
-
-
-class ReplayError(Exception):
-    """A problem with the bag or the arguments (exit status 2)."""
 
 
 # ------------------------------------------------------------------------------------

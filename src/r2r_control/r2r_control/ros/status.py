@@ -11,7 +11,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from std_msgs.msg import String
 
-from r2r_control import topics
+from r2r_control.dataio import topics
 from r2r_control.core.stamp_window import n_steps, period_ns
 from r2r_control.ros.node_runtime import QOS_LATCHED, QOS_STATUS_WATCH
 

@@ -20,13 +20,10 @@ from dataclasses import dataclass
 from typing import List, Tuple
 
 import numpy as np
+from r2r_control.errors import Malformed  # noqa: F401 - also importable from here
 
 U32 = struct.Struct("<I")
 CDR_LE = b"\x00\x01"
-
-
-class Malformed(Exception):
-    """Bytes that are not a valid little-endian CDR JointState."""
 
 
 @dataclass(frozen=True)

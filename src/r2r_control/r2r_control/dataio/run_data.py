@@ -1,7 +1,7 @@
 """Bags <-> run data: one format for node-stack and in-process runs (no rclpy).
 
 * :func:`write_result_bag` writes an in-process :class:`SimulationResult` with exactly
-  the topics, types and layouts the node stack records (``r2r_control.topics``).
+  the topics, types and layouts the node stack records (``r2r_control.dataio.topics``).
 * :func:`load_run` reads either kind of bag back into a ``SimulationResult`` (same
   column names as the in-process simulation), so metrics, plots and the lockstep
   equality check use one code path.
@@ -21,31 +21,19 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
-from . import bagio, topics
-from .core.controller import INTERNAL_LABELS, ControlOutput
-from .core.metrics import summarize
-from .core.observers import ESTIMATE_LABELS
-from .core.plant import PlantConfig
-from .core.simulation import MEASUREMENT_LABELS, TRUTH_LABELS, SimulationResult
-
-
-class MissingTopic(bagio.BagError):
-    """The bag lacks a topic the analysis needs (the message names it)."""
+from r2r_control.errors import IncompleteBag, MissingTopic  # noqa: F401 - also importable from here
+from r2r_control.dataio import bagio, topics
+from r2r_control.core.controller import INTERNAL_LABELS, ControlOutput
+from r2r_control.core.metrics import summarize
+from r2r_control.core.observers import ESTIMATE_LABELS
+from r2r_control.core.plant import PlantConfig
+from r2r_control.core.simulation import MEASUREMENT_LABELS, TRUTH_LABELS, SimulationResult
 
 
 #: States of the plant's final ``/r2r/status``: the run is over.
 END_STATES = ("finished", "ended")
 #: Topics whose samples answer a measurement (in real time they may lack samples).
 ANSWER_TOPICS = (topics.COMMAND, topics.ESTIMATE, topics.INTERNALS)
-
-
-class IncompleteBag(bagio.BagError):
-    """The bag does not hold the whole run (:func:`load_run` with
-    ``allow_incomplete=False``); ``completeness`` has the details."""
-
-    def __init__(self, path: Any, problem: str, completeness: "Completeness") -> None:
-        super().__init__(path, problem)
-        self.completeness = completeness
 
 
 @dataclass
@@ -172,62 +160,68 @@ def _planned_samples(params: Mapping[str, Any]) -> Optional[int]:
         return None
 
 
-def _completeness(path: Any, summary: Mapping[str, Any], stamps: Mapping[str, np.ndarray],
-                  statuses: Sequence[Dict[str, Any]], status_problem: Optional[str] = None
-                  ) -> Completeness:
-    """:func:`bag_completeness` from what is read already (``stamps``: topic ->
-    ``stamp_ns`` of every signal topic the bag has)."""
-    custom = summary.get("custom_data") or {}
-    params = summary.get("parameters") or {}
-    reasons: List[str] = []
-    missing: Dict[str, int] = {}
+@dataclass
+class _Mark:
+    """What the recorder wrote into the bag's metadata about its completeness."""
 
-    # (1) the recorder's mark
-    mark: Optional[bool] = None
-    mark_end: Optional[Dict[str, Any]] = None
-    mark_missing: Dict[str, int] = {}
-    mark_absent: Dict[str, int] = {}
-    expected_topics: List[str] = list(topics.SIGNAL_TOPICS)
-    if bagio.CUSTOM_KEY_COMPLETE in custom:
-        raw = str(custom[bagio.CUSTOM_KEY_COMPLETE]).strip().lower()
-        if raw in ("true", "false"):
-            mark = raw == "true"
-        else:
-            reasons.append(f"the recorder's mark {bagio.CUSTOM_KEY_COMPLETE} is "
-                           f"{custom[bagio.CUSTOM_KEY_COMPLETE]!r}, neither true nor false")
-        if mark is True and bagio.CUSTOM_KEY_RECOVERED in custom:
-            mark = None         # written before the bag was rebuilt: no longer holds
-        end = _parse_json(custom.get(bagio.CUSTOM_KEY_END_STATUS))
-        mark_end = end if isinstance(end, dict) and end.get("state") in END_STATES else None
-        counts = _parse_json(custom.get(bagio.CUSTOM_KEY_MISSING))
-        if isinstance(counts, dict):
-            mark_missing = {str(t): _int(n) for t, n in counts.items() if _int(n) > 0}
-        # samples the producers told the recorder they never published, and the topics
-        # the recorder was to hold completely (a replay re-records measurements alone)
-        never = _parse_json(custom.get("r2r.absent"))
-        if isinstance(never, dict):
-            mark_absent = {str(t): _int(n) for t, n in never.items() if _int(n) > 0}
-        wanted = _parse_json(custom.get("r2r.expected_topics"))
-        if isinstance(wanted, list) and mark is not None:
-            expected_topics = [t for t in topics.SIGNAL_TOPICS if t in wanted]
-        if mark is False:
-            why = str(custom.get(bagio.CUSTOM_KEY_INCOMPLETE_REASON, "")).strip()
-            text = f"the recorder marked it incomplete: {why or 'no reason given'}"
-            if mark_missing:
-                text += " (recorder's count of missing samples: " + ", ".join(
-                    f"{t} {n}" for t, n in mark_missing.items()) + ")"
-            reasons.append(text)
-            missing.update(mark_missing)
+    value: Optional[bool] = None                 # r2r.complete, None if absent or moot
+    end: Optional[Dict[str, Any]] = None         # its copy of the plant's final status
+    missing: Dict[str, int] = field(default_factory=dict)
+    absent: Dict[str, int] = field(default_factory=dict)   # never published, said producers
+    expected_topics: List[str] = field(default_factory=lambda: list(topics.SIGNAL_TOPICS))
 
-    # (2) the end of the run
+
+def _read_mark(custom: Mapping[str, Any], reasons: List[str],
+               missing: Dict[str, int]) -> _Mark:
+    """Step 1 of :func:`_completeness`: the recorder's mark (adds its reasons)."""
+    mark = _Mark()
+    if bagio.CUSTOM_KEY_COMPLETE not in custom:
+        return mark
+    raw = str(custom[bagio.CUSTOM_KEY_COMPLETE]).strip().lower()
+    if raw in ("true", "false"):
+        mark.value = raw == "true"
+    else:
+        reasons.append(f"the recorder's mark {bagio.CUSTOM_KEY_COMPLETE} is "
+                       f"{custom[bagio.CUSTOM_KEY_COMPLETE]!r}, neither true nor false")
+    if mark.value is True and bagio.CUSTOM_KEY_RECOVERED in custom:
+        mark.value = None         # written before the bag was rebuilt: no longer holds
+    end = _parse_json(custom.get(bagio.CUSTOM_KEY_END_STATUS))
+    mark.end = end if isinstance(end, dict) and end.get("state") in END_STATES else None
+    counts = _parse_json(custom.get(bagio.CUSTOM_KEY_MISSING))
+    if isinstance(counts, dict):
+        mark.missing = {str(t): _int(n) for t, n in counts.items() if _int(n) > 0}
+    # samples the producers told the recorder they never published, and the topics
+    # the recorder was to hold completely (a replay re-records measurements alone)
+    never = _parse_json(custom.get("r2r.absent"))
+    if isinstance(never, dict):
+        mark.absent = {str(t): _int(n) for t, n in never.items() if _int(n) > 0}
+    wanted = _parse_json(custom.get("r2r.expected_topics"))
+    if isinstance(wanted, list) and mark.value is not None:
+        mark.expected_topics = [t for t in topics.SIGNAL_TOPICS if t in wanted]
+    if mark.value is False:
+        why = str(custom.get(bagio.CUSTOM_KEY_INCOMPLETE_REASON, "")).strip()
+        text = f"the recorder marked it incomplete: {why or 'no reason given'}"
+        if mark.missing:
+            text += " (recorder's count of missing samples: " + ", ".join(
+                f"{t} {n}" for t, n in mark.missing.items()) + ")"
+        reasons.append(text)
+        missing.update(mark.missing)
+    return mark
+
+
+def _end_of_run(mark: _Mark, statuses: Sequence[Dict[str, Any]],
+                status_problem: Optional[str], reasons: List[str]
+                ) -> Tuple[Optional[Dict[str, Any]], Dict[str, Any]]:
+    """Step 2 of :func:`_completeness`: the final status (or None) and the status that
+    describes the run (the final one, else the last one heard)."""
     last = statuses[-1] if statuses else None
-    end_status = mark_end
+    end_status = mark.end
     if end_status is None and last is not None and last.get("state") in END_STATES:
         end_status = last
     end_state = (end_status or last or {}).get("state")
     if status_problem:
         reasons.append(status_problem)
-    elif end_status is None and mark is not True:
+    elif end_status is None and mark.value is not True:
         if last is None:
             reasons.append(f"no {topics.STATUS} message: the end of the run is unknown")
         else:
@@ -235,80 +229,103 @@ def _completeness(path: Any, summary: Mapping[str, Any], stamps: Mapping[str, np
                 f"no end-of-run status: the last {topics.STATUS} is {end_state!r} (step "
                 f"{last.get('step', '?')}), not finished/ended: the run was cut short (plant "
                 "killed, or recording stopped before the end)")
-    info = end_status or last or {}
+    return end_status, (end_status or last or {})
+
+
+def _expected_samples(end_status: Optional[Dict[str, Any]], mark: _Mark,
+                      params: Mapping[str, Any], highest: Optional[int]) -> Optional[int]:
+    """How many samples the run had: from the final status, else the bag, else the plan."""
+    if end_status is not None and "samples" in end_status:
+        return _int(end_status.get("samples"), 0)
+    if end_status is not None and "step" in end_status:
+        return _int(end_status.get("step"), -1) + 1
+    if mark.value is True:
+        return highest
+    planned = _planned_samples(params)
+    options = [n for n in (planned, highest) if n is not None]
+    return max(options) if options else None
+
+
+def _check_topic(topic: str, u: np.ndarray, expected: int, period: Optional[int],
+                 realtime: bool, dropped: int, mark: _Mark, reasons: List[str],
+                 missing: Dict[str, int]) -> None:
+    """Step 3 of :func:`_completeness` for one topic (``u``: its unique stamps in ns)."""
+    if u.size == 0:
+        if expected > 0:
+            missing[topic] = max(missing.get(topic, 0), expected)
+            reasons.append(f"no messages on {topic} ({expected} samples expected)")
+        return
+    if period:
+        q, r = np.divmod(u, period)
+        good = (r == 0) & (q >= 0) & (q < expected)
+        have = q[good]
+        off = int(np.count_nonzero(~good))
+    else:
+        have, off = u, 0
+    absent = expected - int(have.size)
+    if off:
+        reasons.append(
+            f"{topic} has {off} message(s) whose stamps are not one of the "
+            f"{expected} samples 0, h, ..., {expected - 1} h (h = {period} ns)")
+    if absent <= 0:
+        return
+    counted = absent
+    note = ""
+    if realtime and topic == topics.MEASUREMENT:
+        counted = max(0, absent - dropped)
+        note = (f", {min(dropped, absent)} of them dropped on purpose by the plant "
+                f"(dropped_samples {dropped}): {counted} lost")
+    elif realtime and topic in ANSWER_TOPICS:
+        counted = 0     # real time: answers to measurements may be skipped
+    if counted > 0 and mark.absent.get(topic):
+        never_sent = min(counted, mark.absent[topic])
+        counted -= never_sent
+        note += f", {never_sent} never published (said its producer)"
+    if counted <= 0:
+        return
+    missing[topic] = max(missing.get(topic, 0), counted)
+    first = ""
+    if period:
+        gaps = np.setdiff1d(np.arange(expected, dtype=np.int64), have, assume_unique=True)
+        if gaps.size:
+            k = int(gaps[0])
+            first = f"; first missing: sample {k}, t = {k * period / 1e9:g} s"
+    reasons.append(f"{topic} misses {absent} of {expected} samples{note}{first}")
+
+
+def _completeness(path: Any, summary: Mapping[str, Any], stamps: Mapping[str, np.ndarray],
+                  statuses: Sequence[Dict[str, Any]], status_problem: Optional[str] = None
+                  ) -> Completeness:
+    """:func:`bag_completeness` from what is read already (``stamps``: topic ->
+    ``stamp_ns`` of every signal topic the bag has), in three steps: (1) the recorder's
+    mark, (2) the end of the run, (3) every sample of every signal topic."""
+    custom = summary.get("custom_data") or {}
+    params = summary.get("parameters") or {}
+    reasons: List[str] = []
+    missing: Dict[str, int] = {}
+    mark = _read_mark(custom, reasons, missing)
+    end_status, info = _end_of_run(mark, statuses, status_problem, reasons)
+    end_state = info.get("state")
     mode = info.get("mode") if info.get("mode") in ("lockstep", "realtime") else None
     mode = mode or params.get("loop.mode")
-    realtime = mode == "realtime"
     dropped = _int((end_status or {}).get("dropped_samples", 0))
     ended_early = bool(end_status) and end_status.get("state") == "ended"
     end_reason = (str(end_status.get("reason") or "ended") if ended_early else None)
-
-    # (3) every sample of every signal topic
     period = _period_ns(params, stamps)
     uniq = {t: np.unique(np.asarray(s, dtype=np.int64)) for t, s in stamps.items()}
     highest = None
     if period:
         tops = [int(u[-1]) // period for u in uniq.values() if u.size]
         highest = max(tops) + 1 if tops else None
-    if end_status is not None and "samples" in end_status:
-        expected: Optional[int] = _int(end_status.get("samples"), 0)
-    elif end_status is not None and "step" in end_status:
-        expected = _int(end_status.get("step"), -1) + 1
-    elif mark is True:
-        expected = highest
-    else:
-        planned = _planned_samples(params)
-        options = [n for n in (planned, highest) if n is not None]
-        expected = max(options) if options else None
+    expected = _expected_samples(end_status, mark, params, highest)
     if expected is not None:
-        for topic in expected_topics:
-            u = uniq.get(topic, np.zeros(0, np.int64))
-            if u.size == 0:
-                if expected > 0:
-                    missing[topic] = max(missing.get(topic, 0), expected)
-                    reasons.append(f"no messages on {topic} ({expected} samples expected)")
-                continue
-            if period:
-                q, r = np.divmod(u, period)
-                good = (r == 0) & (q >= 0) & (q < expected)
-                have = q[good]
-                off = int(np.count_nonzero(~good))
-            else:
-                have, off = u, 0
-            absent = expected - int(have.size)
-            if off:
-                reasons.append(
-                    f"{topic} has {off} message(s) whose stamps are not one of the "
-                    f"{expected} samples 0, h, ..., {expected - 1} h (h = {period} ns)")
-            if absent <= 0:
-                continue
-            counted = absent
-            note = ""
-            if realtime and topic == topics.MEASUREMENT:
-                counted = max(0, absent - dropped)
-                note = (f", {min(dropped, absent)} of them dropped on purpose by the plant "
-                        f"(dropped_samples {dropped}): {counted} lost")
-            elif realtime and topic in ANSWER_TOPICS:
-                counted = 0     # real time: answers to measurements may be skipped
-            if counted > 0 and mark_absent.get(topic):
-                never_sent = min(counted, mark_absent[topic])
-                counted -= never_sent
-                note += f", {never_sent} never published (said its producer)"
-            if counted <= 0:
-                continue
-            missing[topic] = max(missing.get(topic, 0), counted)
-            first = ""
-            if period:
-                gaps = np.setdiff1d(np.arange(expected, dtype=np.int64), have,
-                                    assume_unique=True)
-                if gaps.size:
-                    k = int(gaps[0])
-                    first = f"; first missing: sample {k}, t = {k * period / 1e9:g} s"
-            reasons.append(f"{topic} misses {absent} of {expected} samples{note}{first}")
+        for topic in mark.expected_topics:
+            _check_topic(topic, uniq.get(topic, np.zeros(0, np.int64)), expected, period,
+                         mode == "realtime", dropped, mark, reasons, missing)
     return Completeness(path=str(path), complete=not reasons, reasons=reasons,
                         missing=missing, end_state=end_state, samples_expected=expected,
                         ended_early=ended_early, end_reason=end_reason, mode=mode,
-                        dropped_samples=dropped, mark=mark)
+                        dropped_samples=dropped, mark=mark.value)
 
 
 def bag_completeness(path: Any) -> Completeness:

@@ -27,10 +27,10 @@ sample time the node has seen.
 
 from __future__ import annotations
 
-from .core.controller import INTERNAL_LABELS
-from .core.observers import ESTIMATE_LABELS
-from .core.plant import Truth
-from .core.stamp_window import LABELS as STAMP_LABELS
+from r2r_control.core.controller import INTERNAL_LABELS
+from r2r_control.core.observers import ESTIMATE_LABELS
+from r2r_control.core.plant import Truth
+from r2r_control.core.stamp_window import LABELS as STAMP_LABELS
 
 MEASUREMENT = "/r2r/measurement"
 COMMAND = "/r2r/command"
