@@ -4,6 +4,7 @@ import json
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -109,3 +110,32 @@ def test_short_benchmark_reports_every_section(tmp_path, ros_env):
     # the table went to stdout before the JSON document
     assert "section" in proc.stdout.splitlines()[0]
     assert json.loads(proc.stdout[proc.stdout.index("\n{") + 1:]) == doc
+
+
+BENCH_DIR = Path(bench.__file__).parent
+
+
+def test_help_exits_0(ros_env):
+    proc = subprocess.run([sys.executable, "-m", "r2r_control.bench", "--help"],
+                          env=ros_env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "--short" in proc.stdout and "--json" in proc.stdout
+
+
+def test_package_modules_stay_small():
+    """One module per section of the benchmark, none of them long."""
+    sizes = {p.name: len(p.read_text().splitlines()) for p in BENCH_DIR.glob("*.py")}
+    assert {"cli.py", "core_speed.py", "transport.py", "stack_runs.py", "scale.py",
+            "table.py"} <= set(sizes)
+    assert all(n < 500 for n in sizes.values()), sizes
+
+
+def test_package_import_loads_no_section(ros_env):
+    """``import r2r_control.bench`` loads none of its modules (its names come on first
+    use): the analysis child of the scale section times its imports from a bare start."""
+    code = ("import sys, r2r_control.bench; "
+            "print(sorted(m for m in sys.modules if m.startswith('r2r_control.')))")
+    proc = subprocess.run([sys.executable, "-c", code], env=ros_env, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.strip() == "['r2r_control.bench']"
