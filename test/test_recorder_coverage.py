@@ -149,3 +149,25 @@ def test_exit_deadline_gives_last_words_their_time():
     assert proc.returncode == 3, (proc.returncode, proc.stderr)
     assert "bag closed" in proc.stdout, proc.stderr
     assert "most recent call first" not in proc.stderr, proc.stderr
+
+
+def test_exit_deadline_backstop_when_the_native_exit_cannot_run():
+    """If the native exit cannot run (no timer, or its thread cannot start: here its
+    ``set`` arms nothing), the kernel's SIGALRM still ends a process hung in native code
+    holding the GIL, ``_ALARM_AFTER`` after the deadline."""
+    code = textwrap.dedent("""
+        import ctypes
+        from r2r_control.ros import native_exit
+        native_exit.NativeExitTimer.set = lambda self, seconds, status: False
+        from r2r_control.ros.node_runtime import exit_deadline
+        exit_deadline().arm(0.3, 0, "teardown")
+        ctypes.PyDLL(None).sleep(30)
+    """)
+    import signal
+    import time
+    t0 = time.monotonic()
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=60, env=dict(os.environ))
+    took = time.monotonic() - t0
+    assert proc.returncode == -signal.SIGALRM, (proc.returncode, proc.stderr)
+    assert took < 0.3 + 2.5 + 5.0, took

@@ -723,7 +723,7 @@ def report(bags: Sequence[str], output: str, labels: Optional[Sequence[str]] = N
     Raises
     ------
     r2r_control.dataio.bagio.BagError
-        A bag cannot be read (``analysis.MissingTopic`` names a missing topic); nothing
+        A bag cannot be read (``run_data.MissingTopic`` names a missing topic); nothing
         is written then.
     FileExistsError
         ``output`` holds files of an earlier report (and not ``force``).

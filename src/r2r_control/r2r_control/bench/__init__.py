@@ -65,7 +65,7 @@ Sections (``--sections``, default all):
     bag size per minute of run (``bag_summary`` size scaled by the run length).
 ``scale``
     Time and memory of recording (a lockstep run, recorder peak RSS and CPU, bag size)
-    and of analysis (``analysis.load_run`` incl. the metrics, in a fresh process: time
+    and of analysis (``run_data.load_run`` incl. the metrics, in a fresh process: time
     and peak RSS) at two run lengths (``--short``: 2 s and 6 s; full: 60 s and 600 s,
     ``--scale-lengths``); and the batch sweep (``r2r_control.sweep``): runs per second
     against the number of worker processes N = 1, 2, 4, ... against a serial loop in

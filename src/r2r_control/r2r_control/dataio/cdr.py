@@ -5,7 +5,7 @@ message is a fixed prefix, the stamp, the float64 values and fixed separators.  
 :class:`JointStateCodec` made from one serialized message (the template) packs and
 unpacks the stamp and the values with one precompiled :class:`struct.Struct`: a few
 microseconds, where rclpy's Python message conversion costs tens of microseconds per
-message.  The bag writer and reader (:mod:`r2r_control.bagio`) and the nodes
+message.  The bag writer and reader (:mod:`r2r_control.dataio.bagio`) and the nodes
 (:mod:`r2r_control.ros.messages`) share it.
 
 CDR rules used: a 4-byte encapsulation header (``00 01`` = little endian), then the

@@ -19,10 +19,13 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import platform
 import sys
 from typing import Optional
 
 _CLOCK_MONOTONIC = 1
+#: machines whose C ABI passes a sigval like the int argument of _exit (see above)
+_ABIS = ("x86_64", "aarch64")
 _SIGEV_THREAD = 2
 
 
@@ -49,13 +52,14 @@ class _ITimerSpec(ctypes.Structure):
 def _libc() -> Optional[ctypes.CDLL]:
     """The C library with ``timer_create`` (glibc >= 2.34 has it in libc, older in librt),
     or None (not Linux, or a C library without it)."""
-    if not sys.platform.startswith("linux"):
+    if not sys.platform.startswith("linux") or platform.machine() not in _ABIS:
         return None
-    for name in (None, ctypes.util.find_library("rt")):
-        try:
-            lib = ctypes.CDLL(name, use_errno=True)
+    for name in (None, "rt"):
+        try:   # librt looked up only when libc lacks the calls (find_library runs ldconfig)
+            lib = ctypes.CDLL(name if name is None else ctypes.util.find_library(name),
+                              use_errno=True)
             lib.timer_create, lib.timer_settime, lib.timer_delete, lib._exit
-        except (OSError, AttributeError):
+        except (OSError, AttributeError, TypeError):
             continue
         return lib
     return None

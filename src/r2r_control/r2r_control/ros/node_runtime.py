@@ -124,7 +124,7 @@ class ExitDeadline:
     (``_STACKS_AFTER``), ``_exit`` with the same status from a POSIX timer
     (``_NATIVE_AFTER``, :mod:`~r2r_control.ros.native_exit`; status 1 instead while last
     words are still pending: they could not run), and SIGALRM (``_ALARM_AFTER``, -14)
-    where no such timer can be made.
+    if that exit cannot run.
     """
 
     #: s after the deadline: faulthandler's own C thread writes every thread's Python
@@ -134,9 +134,10 @@ class ExitDeadline:
     _NATIVE_AFTER = 1.5
     #: s the last words (run by the Python thread) may take before the native exit
     _LAST_WORDS_TIME = 5.0
-    #: s after the deadline: SIGALRM (default action: the kernel ends the process), the
-    #: last resort where the C library has no ``timer_create``
-    _ALARM_AFTER = 2.0
+    #: s after the deadline: SIGALRM (default action: the kernel ends the process, -14),
+    #: the last resort if the native exit cannot run (no ``timer_create``, or its thread
+    #: cannot be started)
+    _ALARM_AFTER = 2.5
 
     def __init__(self) -> None:
         self._cond = threading.Condition()
@@ -209,12 +210,15 @@ class ExitDeadline:
             faulthandler.dump_traceback_later(left + self._STACKS_AFTER, file=sys.__stderr__)
         except (ValueError, OSError, RuntimeError, AttributeError):  # pragma: no cover
             pass                                    # no stderr file descriptor
-        native_status = 1 if self._last_words else self._status
-        if not self._native.set(left + self._NATIVE_AFTER, native_status):
-            try:
-                signal.setitimer(signal.ITIMER_REAL, left + self._ALARM_AFTER)
-            except (ValueError, OSError):  # pragma: no cover
-                pass
+        self._native.set(left + self._NATIVE_AFTER, 1 if self._last_words else self._status)
+        self._set_alarm(left + self._ALARM_AFTER)
+
+    @staticmethod
+    def _set_alarm(seconds: float) -> None:
+        try:
+            signal.setitimer(signal.ITIMER_REAL, seconds)
+        except (ValueError, OSError):  # pragma: no cover - no interval timers here
+            pass
 
     def _run(self) -> None:
         with self._cond:
@@ -230,6 +234,7 @@ class ExitDeadline:
             self._expired = True
             faulthandler.cancel_dump_traceback_later()
             self._native.set(self._LAST_WORDS_TIME, 1 if self._last_words else self._status)
+            self._set_alarm(self._LAST_WORDS_TIME + self._ALARM_AFTER - self._NATIVE_AFTER)
         for action in self._last_words:
             try:
                 action()
@@ -919,7 +924,7 @@ def run_node(node_class: Callable[..., Node], args: Optional[Sequence[str]] = No
                 pass
         rclpy.try_shutdown()
         # the teardown is over: what is left is the interpreter's own exit, which the
-        # deadline must not cut (SIGALRM would end a slow but healthy exit with -14)
+        # deadline must not cut (its native exit would end a slow but healthy exit)
         exit_deadline().disarm()
     return status
 

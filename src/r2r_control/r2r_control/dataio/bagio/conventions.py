@@ -63,7 +63,7 @@ _READABLE_TYPES = (JOINT_STATE, CLOCK)
 CUSTOM_KEY_PARAMETERS = "r2r.run_parameters"
 CUSTOM_KEY_DESCRIPTION = "r2r.description"
 CUSTOM_KEY_RECOVERED = "r2r.recovered"
-#: The recorder's completeness mark (see ``analysis.bag_completeness``): ``r2r.complete``
+#: The recorder's completeness mark (see ``run_data.bag_completeness``): ``r2r.complete``
 #: "true"/"false", ``r2r.incomplete_reason`` text, ``r2r.missing`` JSON object topic ->
 #: missing samples, ``r2r.end_status`` JSON of the plant's final status (or "").
 CUSTOM_KEY_COMPLETE = "r2r.complete"
