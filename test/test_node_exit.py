@@ -70,6 +70,28 @@ def test_teardown_that_hangs_is_cut_at_the_deadline(ros_env):
     assert "teardown took longer than loop.teardown_timeout" in out, out
 
 
+@pytest.mark.parametrize("where", ["teardown", "exit"])
+def test_native_hang_holding_the_gil_ends_with_the_nodes_status(ros_env, where):
+    """A hang in native code that holds the GIL (libc sleep through ctypes.PyDLL), in the
+    teardown or in the interpreter's exit after run_node returned (seen in CI: a
+    controller ended -14 by SIGALRM in its teardown, a recorder -15 by the launcher's
+    SIGTERM in its exit): the process ends with the node's own status, 4, within the
+    bound (teardown: loop.teardown_timeout 1 s + 1.5 s; exit: 3 s + 1.5 s), and a hung
+    teardown leaves every thread's stack in its output."""
+    hang = ["--hang-teardown", "60"] if where == "teardown" else ["--hang-exit", "60"]
+    proc = _start(HANGING, ["--exit-after", "20", "--status", "4", *hang, "--native",
+                            "--ros-args", "-p", "loop.teardown_timeout:=1.0"], ros_env)
+    _wait_for_line(proc, "HANGING IN TEARDOWN" if where == "teardown"
+                   else "HANGING IN THE EXIT")
+    rc, took, out = _finish(proc, 30.0)
+    print(f"native hang in the {where}: exit {rc} {took:.2f} s after it began\n{out}")
+    assert rc == 4, out
+    bound = 1.0 + 1.5 if where == "teardown" else 3.0 + 1.5
+    assert took < bound + 2.0, took
+    if where == "teardown":
+        assert "most recent call first" in out, out
+
+
 def test_stuck_callback_still_exits_on_sigterm(ros_env):
     proc = _start(HANGING, ["--hang-callback", "120"], ros_env)
     _wait_for_line(proc, "HANGING IN A CALLBACK")

@@ -80,6 +80,7 @@ _SPIN_SLICE = 0.1
 _WAKE_POLL = 0.05
 _DEFAULT_TEARDOWN = 3.0   # s, when the node has no loop.teardown_timeout
 _HARD_DEADLINE = 8.0      # s after the first signal when nothing else bounds the exit
+_EXIT_GRACE = 3.0         # s for the interpreter's exit after the teardown (run_node)
 
 #: Signals noted by the nodes' handler (numbers, in order of arrival); the handler is
 #: installed from the package's first import in a node process (early_signals).
@@ -923,9 +924,15 @@ def run_node(node_class: Callable[..., Node], args: Optional[Sequence[str]] = No
             except Exception:  # pragma: no cover
                 pass
         rclpy.try_shutdown()
-        # the teardown is over: what is left is the interpreter's own exit, which the
-        # deadline must not cut (its native exit would end a slow but healthy exit)
-        exit_deadline().disarm()
+        # The teardown is over; what is left is the interpreter's own exit (finalisation:
+        # signal handlers back to their defaults, objects and C++ statics destroyed).  Seen
+        # once in CI: a recorder that had closed its bag and said "shutting down (status
+        # 0)" never finished that exit and was killed by the launcher's SIGTERM (-15).  So
+        # the exit gets a bound of its own, _EXIT_GRACE, far above a healthy exit, after
+        # which the native timer ends the process with the same status.
+        exit_deadline().arm(_EXIT_GRACE, status, f"{_logger_name(node_class)}: the "
+                            f"interpreter's exit took longer than {_EXIT_GRACE:g} s",
+                            replace=True)
     return status
 
 
