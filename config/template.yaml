@@ -131,7 +131,7 @@
     # Rewinder surface speed set point v_ref; W_rd = v_ref / r_r (eq. 28). Not in the paper: 1 m/s. [m/s] Allowed: [0, 100] m/s.
     setpoint.line_speed.values: [1.0]
     # ---- controller ------------------------------------------------------------
-    # 'smc': the cascaded sliding-mode controller of the paper (eqs. 26-40, 60-62, 70-72); 'pi': the conventional industrial baseline (cascaded PI with inertia, friction and tension feed-forward, anti-windup; core/pi_controller.py). Allowed: one of 'smc', 'pi'. Fixed for a run.
+    # 'smc': the cascaded sliding-mode controller of the paper (eqs. 26-40, 60-62, 70-72); 'pi': the conventional industrial baseline (cascaded PI with inertia, friction and tension feed-forward, anti-windup; core/controllers/pi.py). Allowed: one of 'smc', 'pi'. Fixed for a run.
     controller.type: "smc"
     # PI baseline: tension loop proportional gain (a bandwidth; = k_T2 for a fair match). [1/s] Allowed: [0, 1e+06] 1/s.
     controller.pi.kp_tension: 100.0

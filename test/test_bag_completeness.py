@@ -20,7 +20,7 @@ from r2r_control.dataio import bagio, run_data, topics
 from r2r_control import report as R
 from r2r_control.dataio.run_data import bag_completeness, load_run, write_result_bag
 from r2r_control.core import parameters as P
-from r2r_control.core.controller import INTERNAL_LABELS, ControlOutput
+from r2r_control.core.values import INTERNAL_LABELS, ControlOutput
 from r2r_control.core.observers import ESTIMATE_LABELS
 from r2r_control.core.simulation import MEASUREMENT_LABELS, TRUTH_LABELS, SimulationResult, simulate
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from r2r_control.core import parameters as P
-from r2r_control.core.pi_controller import PIController
+from r2r_control.core.controllers import PIController
 from r2r_control.core.simulation import simulate
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

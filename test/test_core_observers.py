@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from r2r_control.core import parameters as P
-from r2r_control.core.controller import CascadedSMC
+from r2r_control.core.controllers import CascadedSMC
 from r2r_control.core.model import R2RModel, R2RParameters
 from r2r_control.core.observers import (FuzzyObserver, HighGainObserver, NullObserver,
                                         Surfaces, make_observer)

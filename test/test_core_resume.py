@@ -26,7 +26,7 @@ import pytest
 
 from r2r_control.core import parameters as P
 from r2r_control.core.observers import Surfaces, make_observer
-from r2r_control.core.pi_controller import make_controller
+from r2r_control.core.controllers import make_controller
 from r2r_control.core.plant import Measurement, Plant, PlantConfig
 from r2r_control.core.safety import ResumeGuard, SafetyLimits, SafetySupervisor
 

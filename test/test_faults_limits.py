@@ -23,7 +23,7 @@ sys.path.insert(0, os.path.join(HERE, "helpers"))
 sys.path.insert(0, os.path.join(HERE, "..", "src", "r2r_control"))
 
 from r2r_control.core import parameters as P  # noqa: E402
-from r2r_control.core.controller import CascadedSMC  # noqa: E402
+from r2r_control.core.controllers import CascadedSMC  # noqa: E402
 from r2r_control.core.observers import Surfaces, make_observer  # noqa: E402
 from r2r_control.core.plant import Plant, PlantConfig  # noqa: E402
 from r2r_control.core.simulation import simulate  # noqa: E402

@@ -29,7 +29,7 @@ from rosbags.typesys import Stores, get_typestore
 from r2r_control.dataio import bagio, topics
 from r2r_control import sweep as S
 from r2r_control.dataio.run_data import bag_completeness, load_run, write_result_bag
-from r2r_control.core.controller import INTERNAL_LABELS
+from r2r_control.core.values import INTERNAL_LABELS
 from r2r_control.core.observers import ESTIMATE_LABELS
 from r2r_control.core.simulation import simulate
 

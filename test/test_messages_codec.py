@@ -10,7 +10,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 
 from r2r_control.dataio import cdr, topics
-from r2r_control.core.controller import INTERNAL_LABELS, ControlOutput
+from r2r_control.core.values import INTERNAL_LABELS, ControlOutput
 from r2r_control.core.observers import ESTIMATE_LABELS, DisturbanceEstimate
 from r2r_control.core.plant import Measurement, Truth
 from r2r_control.ros import messages as M

@@ -18,11 +18,11 @@ import pytest
 
 from r2r_control.core import parameters as P
 from r2r_control.core import simulation
-from r2r_control.core.controller import CascadedSMC, SMCGains
+from r2r_control.core.controllers import CascadedSMC, SMCGains
 from r2r_control.core.model import R2RParameters, RollParameters, WebParameters
 from r2r_control.core.observers import FuzzyObserver, HighGainObserver, make_observer
 from r2r_control.core.parameter_groups import RunParameters, as_run_parameters
-from r2r_control.core.pi_controller import PIController, PIGains, make_controller
+from r2r_control.core.controllers import PIController, PIGains, make_controller
 from r2r_control.core.plant import PlantConfig, sample_period
 from r2r_control.core.safety import SafetyLimits, SafetySupervisor
 from r2r_control.core.signals import PiecewiseLinear, Sinusoid

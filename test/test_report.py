@@ -12,7 +12,7 @@ import pytest
 from r2r_control.dataio import bagio, topics
 from r2r_control.dataio.run_data import write_result_bag
 from r2r_control.core import parameters as P
-from r2r_control.core.controller import INTERNAL_LABELS, ControlOutput
+from r2r_control.core.values import INTERNAL_LABELS, ControlOutput
 from r2r_control.core.observers import ESTIMATE_LABELS
 from r2r_control.core.simulation import (MEASUREMENT_LABELS, TRUTH_LABELS, SimulationResult,
                                          simulate)

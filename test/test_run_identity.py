@@ -152,7 +152,7 @@ def _framed(msg, frame_id):
 def test_other_runs_traffic_leaves_the_run_bit_identical(tmp_path):
     from std_msgs.msg import String
     from rclpy.duration import Duration
-    from r2r_control.core.controller import INTERNAL_LABELS
+    from r2r_control.core.values import INTERNAL_LABELS
     from r2r_control.ros.node_runtime import QOS_STATUS
 
     w = Watcher()

@@ -8,7 +8,7 @@ import time
 from typing import Any, Callable, Dict, List, Tuple
 
 from ..core import parameters as P
-from ..core.controller import CascadedSMC
+from ..core.controllers import CascadedSMC
 from ..core.model import R2RModel, R2RParameters
 from ..core.observers import Surfaces, make_observer
 from ..core.plant import Plant, PlantConfig, sample_period

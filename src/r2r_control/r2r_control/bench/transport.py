@@ -18,7 +18,7 @@ import time
 import timeit
 from typing import Any, Dict, List, Sequence, Tuple
 
-from ..core.controller import INTERNAL_LABELS
+from ..core.values import INTERNAL_LABELS
 from ..core.plant import Measurement
 from ..launcher import signal_and_wait
 from .stats import log, median, percentile, proc_cpu

@@ -48,35 +48,14 @@ from __future__ import annotations
 
 import math
 from operator import mul
-from typing import Any, Mapping, NamedTuple, Optional, Protocol, Sequence, Tuple, Union
+from typing import Any, Mapping, Optional, Protocol, Sequence, Tuple, Union
 
 import numpy as np
 
 from .model import R2RModel, R2RParameters
 from .parameter_groups import RunParameters, as_run_parameters
-from .plant import Measurement, sample_period
-
-
-class DisturbanceEstimate(NamedTuple):
-    """Estimated lumped disturbances of eqs. 21-23: N/s, rad/s^2, rad/s^2."""
-
-    d_T: float
-    d_u: float
-    d_r: float
-
-
-ZERO_ESTIMATE = DisturbanceEstimate(0.0, 0.0, 0.0)
-ESTIMATE_LABELS = ("d_T", "d_u", "d_r")
-
-
-class Surfaces(NamedTuple):
-    """Sliding surfaces (N, rad/s, rad/s) and drive saturation flags of one sample."""
-
-    S_T: float
-    S_u: float
-    S_r: float
-    saturated_u: bool = False
-    saturated_r: bool = False
+from .values import (  # noqa: F401 - the loop's value types, also importable from here
+    ESTIMATE_LABELS, ZERO_ESTIMATE, DisturbanceEstimate, Measurement, Surfaces, sample_period)
 
 
 class Observer(Protocol):

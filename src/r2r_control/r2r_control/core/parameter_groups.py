@@ -485,7 +485,7 @@ class ControllerGroup:
 
     #: 'smc': the cascaded sliding-mode controller of the paper (eqs. 26-40, 60-62, 70-72); 'pi':
     #: the conventional industrial baseline (cascaded PI with inertia, friction and tension
-    #: feed-forward, anti-windup; core/pi_controller.py). Allowed: one of 'smc', 'pi'; fixed for a
+    #: feed-forward, anti-windup; core/controllers/pi.py). Allowed: one of 'smc', 'pi'; fixed for a
     #: run.
     type: str = _param("controller.type")
     pi: ControllerPiGroup = _group(ControllerPiGroup)

@@ -363,7 +363,7 @@ CONTROLLER_PARAMS: Tuple[ParamSpec, ...] = (
     ParamSpec("controller.type", STRING, "smc", "-",
               "'smc': the cascaded sliding-mode controller of the paper (eqs. 26-40, 60-62, "
               "70-72); 'pi': the conventional industrial baseline (cascaded PI with inertia, "
-              "friction and tension feed-forward, anti-windup; core/pi_controller.py).",
+              "friction and tension feed-forward, anti-windup; core/controllers/pi.py).",
               choices=("smc", "pi")),
     _d("controller.pi.kp_tension", 100.0, "1/s",
        "PI baseline: tension loop proportional gain (a bandwidth; = k_T2 for a fair match).",

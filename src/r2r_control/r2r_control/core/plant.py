@@ -31,75 +31,15 @@ from __future__ import annotations
 import math
 import random
 from dataclasses import dataclass
-from typing import Any, Dict, Mapping, NamedTuple, Optional, Tuple
+from typing import Any, Dict, Mapping, Optional, Tuple
 
 import numpy as np
 
 from .model import R2RModel, R2RParameters
 from .parameter_groups import RunParameters
 from .signals import Sinusoid
-
-
-def sample_period(rate_hz: float) -> float:
-    """Sample period h, s, as a whole number of nanoseconds (stamps are exact)."""
-    return int(round(1e9 / rate_hz)) / 1e9
-
-
-def sample_time(step: int, period_ns: int) -> float:
-    """Time of sample ``step``, s: ``step * period_ns / 1e9`` (the one formula used by the
-    plant and by every node that reads a stamp, so times agree to the last bit)."""
-    return (step * period_ns) / 1e9
-
-
-def stamp_seconds(stamp_ns: int) -> float:
-    """Seconds of an integer-nanosecond stamp (same rounding as :func:`sample_time`)."""
-    return stamp_ns / 1e9
-
-
-class Measurement(NamedTuple):
-    """What the plant publishes at one sample (SI units).
-
-    ``torque_u``/``torque_r`` are the torques applied over the interval that ends at
-    ``t`` (zero at t = 0).  ``web_length`` is the web length wound on the rewinder.
-    """
-
-    t: float
-    tension: float
-    omega_u: float
-    omega_r: float
-    theta_u: float
-    theta_r: float
-    torque_u: float
-    torque_r: float
-    line_speed: float
-    web_length: float
-
-
-class Truth(NamedTuple):
-    """Ground truth at one sample, for analysis only (never fed to a controller).
-
-    ``d_*`` are the lumped disturbances of eqs. 21-23 with respect to the nominal
-    model (external disturbance plus the model mismatch terms), evaluated with the
-    state at ``t`` and the torques applied over the interval ending at ``t``;
-    ``ext_*`` are the injected external disturbances alone.
-    """
-
-    t: float
-    tension: float
-    omega_u: float
-    omega_r: float
-    r_u: float
-    r_r: float
-    J_u: float
-    J_r: float
-    d_T: float
-    d_u: float
-    d_r: float
-    ext_T: float
-    ext_u: float
-    ext_r: float
-    slack: float
-    broken: float
+from .values import (  # noqa: F401 - the loop's value types, also importable from here
+    Measurement, Truth, sample_period, sample_time, stamp_seconds)
 
 
 @dataclass

@@ -20,9 +20,9 @@ from typing import Any, Dict, Mapping, Optional
 import numpy as np
 
 from . import parameters as P
-from .controller import ControlOutput
+from .values import ControlOutput
 from .parameter_groups import RunParameters
-from .pi_controller import make_controller
+from .controllers import make_controller
 from .metrics import summarize
 from .observers import ESTIMATE_LABELS, Surfaces, make_observer
 from .plant import Measurement, Plant, PlantConfig, Truth

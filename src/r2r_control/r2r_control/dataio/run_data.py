@@ -23,7 +23,7 @@ import numpy as np
 
 from r2r_control.errors import IncompleteBag, MissingTopic  # noqa: F401 - also importable from here
 from r2r_control.dataio import bagio, topics
-from r2r_control.core.controller import INTERNAL_LABELS, ControlOutput
+from r2r_control.core.values import INTERNAL_LABELS, ControlOutput
 from r2r_control.core.metrics import summarize
 from r2r_control.core.observers import ESTIMATE_LABELS
 from r2r_control.core.plant import PlantConfig

@@ -27,7 +27,7 @@ sample time the node has seen.
 
 from __future__ import annotations
 
-from r2r_control.core.controller import INTERNAL_LABELS
+from r2r_control.core.values import INTERNAL_LABELS
 from r2r_control.core.observers import ESTIMATE_LABELS
 from r2r_control.core.plant import Truth
 from r2r_control.core.stamp_window import LABELS as STAMP_LABELS

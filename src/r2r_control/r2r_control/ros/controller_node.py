@@ -47,8 +47,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 
 from r2r_control.dataio import topics
-from r2r_control.core.controller import SMCGains
-from r2r_control.core.pi_controller import PIController, PIGains, make_controller
+from r2r_control.core.controllers import SMCGains
+from r2r_control.core.controllers import PIController, PIGains, make_controller
 from r2r_control.core.observers import ZERO_ESTIMATE
 from r2r_control.core.parameters import node_table
 from r2r_control.core.signals import PiecewiseLinear
@@ -78,7 +78,7 @@ QOS_REALTIME_INPUT = QoSProfile(
 
 
 class ControllerNode(StackNode):
-    """ROS 2 wrapper of :class:`r2r_control.core.controller.CascadedSMC`."""
+    """ROS 2 wrapper of :class:`r2r_control.core.controllers.CascadedSMC`."""
 
     realtime_priority_offset = 0  # loop.realtime_priority itself (see run_node)
 

@@ -32,7 +32,7 @@ from sensor_msgs.msg import JointState
 from r2r_control.errors import BadMessage  # noqa: F401 - also importable from here
 from r2r_control.dataio import topics
 from r2r_control.dataio.cdr import JointStateCodec, joint_state_layout
-from r2r_control.core.controller import INTERNAL_LABELS, ControlOutput
+from r2r_control.core.values import INTERNAL_LABELS, ControlOutput
 from r2r_control.core.observers import ESTIMATE_LABELS, DisturbanceEstimate, Surfaces
 from r2r_control.core.plant import Measurement, Truth, stamp_seconds
 from r2r_control.ros import run_identity

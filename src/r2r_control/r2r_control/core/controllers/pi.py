@@ -23,22 +23,21 @@ What a drive engineer would commission on a line today, to compare the SMC famil
 Fair tuning (defaults): the proportional gains equal the SMC's linear gains
 (kp = k_T2 = k_u2 = k_r2 = 100 1/s) and the integral gains place a critically damped
 double pole, ki = kp^2 / 4 = 2500 1/s^2.  The output is a
-:class:`~r2r_control.core.controller.ControlOutput` (S_* = tracking errors,
+:class:`~r2r_control.core.values.ControlOutput` (S_* = tracking errors,
 W_ud/W_rd = speed references) so that every tool reads PI runs like SMC runs.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping, Optional, Union
+from typing import Any, Mapping, Optional
 
-from .controller import CascadedSMC, ControlOutput, Controller
-from .model import R2RModel, R2RParameters
-from .observers import DisturbanceEstimate
-from .parameter_groups import RunParameters, as_run_parameters
-from .plant import Measurement, sample_period
-from .safety import ResumeGuard, SafetyLimits, SafetySupervisor, supervise
-from .signals import PiecewiseLinear
+from ..model import R2RModel, R2RParameters
+from ..parameter_groups import RunParameters
+from ..safety import ResumeGuard, SafetyLimits, SafetySupervisor, supervise
+from ..signals import PiecewiseLinear
+from ..values import ControlOutput, DisturbanceEstimate, Measurement, sample_period
+from .protocol import Controller
 
 
 @dataclass
@@ -65,7 +64,7 @@ class PIGains:
 class PIController(Controller):
     """Cascaded PI tension/speed control with feed-forward and anti-windup.
 
-    Same interface as :class:`~r2r_control.core.controller.CascadedSMC`: ``compute(m,
+    Same interface as :class:`~r2r_control.core.controllers.CascadedSMC`: ``compute(m,
     estimate)`` (the estimate is ignored: the baseline has no observer).
     """
 
@@ -172,17 +171,3 @@ class PIController(Controller):
         self.last_torques = (M_u, M_r)
         return ControlOutput(m.t, M_u, M_r, S_T, w_u - W_ud, w_r - W_rd, W_ud, dW_ud, W_rd,
                              dW_rd, T_ref, v_ref, M_u_raw, M_r_raw, safe)
-
-
-def make_controller(params: Union[RunParameters, Mapping[str, Any]]) -> Controller:
-    """The controller selected by ``controller.type``: the cascaded SMC or the PI baseline,
-    from the parameter groups ``params`` or a flat parameter dict (as given; without a
-    safety supervisor when it has no ``safety.*`` parameters)."""
-    safety = isinstance(params, RunParameters) or "safety.slack_tension" in params
-    p = as_run_parameters(params, check=False)
-    kind = p.controller.type
-    if kind == "pi":
-        return PIController.from_params(p, safety)
-    if kind == "smc":
-        return CascadedSMC.from_params(p, safety)
-    raise ValueError(f"unknown controller type {kind!r} (expected smc or pi)")

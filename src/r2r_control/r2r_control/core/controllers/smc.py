@@ -45,14 +45,14 @@ never acts.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping, NamedTuple, Optional, Protocol, Tuple
+from typing import Any, Mapping, Optional
 
-from .model import R2RModel, R2RParameters
-from .observers import DisturbanceEstimate, ZERO_ESTIMATE
-from .parameter_groups import RunParameters
-from .plant import Measurement, sample_period
-from .safety import ResumeGuard, SafetyLimits, SafetySupervisor, supervise
-from .signals import PiecewiseLinear
+from ..model import R2RModel, R2RParameters
+from ..parameter_groups import RunParameters
+from ..safety import ResumeGuard, SafetyLimits, SafetySupervisor, supervise
+from ..signals import PiecewiseLinear
+from ..values import ZERO_ESTIMATE, ControlOutput, DisturbanceEstimate, Measurement, sample_period
+from .protocol import Controller
 
 SIGN = "sign"
 SATURATION = "saturation"
@@ -100,30 +100,6 @@ class SMCGains:
         return cls.from_params(RunParameters.from_flat(params, check=False))
 
 
-class ControlOutput(NamedTuple):
-    """Torque commands (clipped to the drive limits) and the controller's internals."""
-
-    t: float
-    torque_u: float
-    torque_r: float
-    S_T: float
-    S_u: float
-    S_r: float
-    W_ud: float
-    dW_ud: float
-    W_rd: float
-    dW_rd: float
-    tension_ref: float
-    line_speed_ref: float
-    torque_u_unclipped: float
-    torque_r_unclipped: float
-    safe_mode: float = 0.0
-
-
-#: Labels of ``/r2r/controller/internals`` (every ControlOutput field after the torques).
-INTERNAL_LABELS = ControlOutput._fields[3:]
-
-
 def sign(s: float) -> float:
     """sgn of eq. 33 (0 at 0)."""
     return 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
@@ -133,22 +109,6 @@ def saturation(s: float, phi: float) -> float:
     """sat(s / phi): linear inside the boundary layer |s| <= phi, +-1 outside."""
     x = s / phi
     return 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
-
-
-class Controller(Protocol):
-    """What the controller node and ``simulate()`` need of a tension controller: the
-    commands of one sample.  Implemented by :class:`CascadedSMC` (the paper's,
-    eqs. 24-40) and ``pi_controller.PIController`` (the industrial baseline);
-    ``pi_controller.make_controller`` builds the one ``controller.type`` names."""
-
-    #: The torques (M_u, M_r) of the last command: what a node holds when it cannot
-    #: compute, and where the safe action's ramp to zero starts (its steps write it).
-    last_torques: Tuple[float, float]
-
-    def compute(self, m: Measurement,
-                estimate: Optional[DisturbanceEstimate] = None) -> ControlOutput:
-        """Torque commands for measurement ``m`` and disturbance estimate ``estimate``
-        (None: no compensation)."""
 
 
 class CascadedSMC(Controller):

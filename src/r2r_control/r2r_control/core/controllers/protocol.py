@@ -1,0 +1,24 @@
+"""The :class:`Controller` protocol: what a node and ``simulate()`` need of a controller."""
+
+from __future__ import annotations
+
+from typing import Optional, Protocol, Tuple
+
+from ..values import ControlOutput, DisturbanceEstimate, Measurement
+
+
+class Controller(Protocol):
+    """What the controller node and ``simulate()`` need of a tension controller: the
+    commands of one sample.  Implemented by :class:`~.smc.CascadedSMC` (the paper's,
+    eqs. 24-40) and :class:`~.pi.PIController` (the industrial baseline);
+    :func:`~r2r_control.core.controllers.make_controller` builds the one
+    ``controller.type`` names."""
+
+    #: The torques (M_u, M_r) of the last command: what a node holds when it cannot
+    #: compute, and where the safe action's ramp to zero starts (its steps write it).
+    last_torques: Tuple[float, float]
+
+    def compute(self, m: Measurement,
+                estimate: Optional[DisturbanceEstimate] = None) -> ControlOutput:
+        """Torque commands for measurement ``m`` and disturbance estimate ``estimate``
+        (None: no compensation)."""
