@@ -61,8 +61,8 @@ def closed_loop(flat, anti_windup=True):
         out = ctl.compute(m, est)
         rows.append((m.t, m.tension, out.tension_ref, *est))
         wmax.append([float(np.abs(w).max()) for w in obs.weights])
-        sat_u = abs(out.torque_u_unclipped) > ctl._lim_u
-        sat_r = abs(out.torque_r_unclipped) > ctl._lim_r
+        sat_u = abs(out.torque_u_unclipped) > ctl.torque_limits[0]
+        sat_r = abs(out.torque_r_unclipped) > ctl.torque_limits[1]
         saturated += sat_u
         surfaces = Surfaces(out.S_T, out.S_u, out.S_r, sat_u and anti_windup,
                             sat_r and anti_windup)

@@ -22,13 +22,13 @@ KNOWN_LONG = {
     "ros/replay_node.py:Plan.__init__": 99,
     "compare.py:main": 97,
     "report.py:_write_figures": 93,
-    "ros/node_runtime.py:run_node": 89,
+    "ros/node_runtime.py:run_node": 66,
     "launcher.py:_run_stack": 82,
     "ros/recorder_node.py:RecorderNode.__init__": 76,
     "sweep.py:write_plot": 72,
     "ros/recorder_node.py:RecorderNode._callback": 69,
     "ros/replay_node.py:replay": 68,
-    "core/simulation.py:simulate": 66,
+    "core/simulation.py:simulate": 65,
     "report.py:report": 64,
 }
 

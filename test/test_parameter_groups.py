@@ -371,3 +371,29 @@ def test_simulate_is_bit_identical_to_the_flat_readers(monkeypatch, config):
             assert a[k].tobytes() == b[k].tobytes(), f"{group}.{k}"
     assert typed.summary == legacy.summary
     assert np.isfinite(typed.measurement["tension"]).all()
+
+
+@pytest.mark.parametrize("kind, changed, attribute, expect", [
+    ("hgdob", {"observer.hgdob.eps_unwinder": 0.02}, "eps", (None, 0.02, None)),
+    ("fuzzy", {"observer.fuzzy.sigma_rewinder": 7.0, "observer.fuzzy.leakage": 0.25},
+     "sigmas", (None, None, 7.0)),
+])
+def test_observer_node_applies_runtime_parameters_through_the_groups(kind, changed,
+                                                                     attribute, expect):
+    """``ObserverNode._on_params`` (a ``ros2 param set`` the table accepted) hands the
+    new values to its observer, read from the typed groups, in channel order
+    (tension, unwinder, rewinder)."""
+    from types import SimpleNamespace
+
+    from r2r_control.ros.observer_node import ObserverNode
+
+    params = {**P.defaults(P.node_table("observer")), "observer.type": kind}
+    node = SimpleNamespace(params=params, observer=make_observer(params))
+    ObserverNode._on_params(node, dict(changed))
+    got = getattr(node.observer, attribute)
+    for want, value in zip(expect, got):
+        if want is not None:
+            assert value == want
+    if kind == "fuzzy":
+        assert node.observer.leakage == 0.25
+    assert node.limits is not None

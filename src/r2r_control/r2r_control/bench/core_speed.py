@@ -145,8 +145,7 @@ def _components(flat, steps: int) -> Dict[str, float]:
     plant = Plant(PlantConfig.from_flat(flat))
     observer = make_observer(flat)
     controller = CascadedSMC.from_flat(flat)
-    lim_u = getattr(controller, "_lim_u", flat["unwinder.torque_limit"])
-    lim_r = getattr(controller, "_lim_r", flat["rewinder.torque_limit"])
+    lim_u, lim_r = controller.torque_limits
     pc = time.perf_counter_ns
     acc = dict.fromkeys(("observer.update", "controller.compute", "plant.truth",
                          "plant.truth_inputs", "plant.step", "plant.measure"), 0)

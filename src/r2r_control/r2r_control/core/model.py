@@ -186,8 +186,10 @@ class R2RModel:
         self._L = web.span_length
         self._T_in = web.entry_tension
         self._a_over_2pi = web.thickness / TWO_PI
-        self._half_rho_w_pi = 0.5 * web.density * web.width * math.pi
-        self._a_w_rho = web.thickness * web.width * web.density
+        #: rho w pi / 2, kg/m^2: J = J_core + rho w pi (r^4 - R_core^4) / 2 (eq. 3)
+        self.half_rho_w_pi = 0.5 * web.density * web.width * math.pi
+        #: a w rho, kg/m: the web's mass per metre (the inertia-change terms of eq. 19)
+        self.a_w_rho = web.thickness * web.width * web.density
         u, r = params.unwinder, params.rewinder
         self._Ru0, self._Rr0 = u.initial_radius, r.initial_radius
         self._Rcu4, self._Rcr4 = u.core_radius ** 4, r.core_radius ** 4
@@ -209,8 +211,8 @@ class R2RModel:
         # r^4 as (r r)(r r): plain multiplications give the same bits for floats and for
         # numpy arrays (coefficients_of serves both)
         r_u2, r_r2 = r_u * r_u, r_r * r_r
-        return (self._Ju0 + self._half_rho_w_pi * (r_u2 * r_u2 - self._Rcu4),
-                self._Jr0 + self._half_rho_w_pi * (r_r2 * r_r2 - self._Rcr4))
+        return (self._Ju0 + self.half_rho_w_pi * (r_u2 * r_u2 - self._Rcu4),
+                self._Jr0 + self.half_rho_w_pi * (r_r2 * r_r2 - self._Rcr4))
 
     # -- eq. 19 ---------------------------------------------------------------------
     def coefficients(self, r_u: float, r_r: float) -> Coefficients:
@@ -231,7 +233,7 @@ class R2RModel:
         arrays (only +, -, *, / are used, so both give the same bits)."""
         J_u, J_r = self.inertias(r_u, r_r)
         es_over_L = self._es / self._L
-        awr = self._a_w_rho
+        awr = self.a_w_rho
         L = self._L
         return Coefficients(
             r_u * self._T_in / L - es_over_L * r_u,     # c1

@@ -206,9 +206,9 @@ class Plant:
         cfg = self.config
         p = self._p
         h = cfg.period / cfg.substeps
-        hrwp = self.model._half_rho_w_pi
+        hrwp = self.model.half_rho_w_pi
         return (cfg.substeps, h, 0.5 * h, h / 6.0, self._L, self._es / self._L,
-                self._T_in / self._L, self._a_over_2pi, hrwp, self.model._a_w_rho,
+                self._T_in / self._L, self._a_over_2pi, hrwp, self.model.a_w_rho,
                 self._Ru0, self._Rr0,
                 p.unwinder.core_inertia - hrwp * p.unwinder.core_radius ** 4,
                 p.rewinder.core_inertia - hrwp * p.rewinder.core_radius ** 4,

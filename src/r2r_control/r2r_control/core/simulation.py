@@ -131,8 +131,7 @@ def simulate(params: Optional[Mapping[str, Any]] = None, **overrides: Any) -> Si
     plant = Plant(PlantConfig.from_params(p))
     observer = make_observer(p)
     controller = make_controller(p)
-    lim_u = controller._lim_u
-    lim_r = controller._lim_r
+    lim_u, lim_r = controller.torque_limits
     # one nominal model for observer, controller and the plant's truth: they ask for the
     # coefficients at the same radii within a sample, and the model keeps the last ones
     shared = plant.nominal_model

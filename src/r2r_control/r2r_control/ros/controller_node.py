@@ -88,7 +88,7 @@ class ControllerNode(StackNode):
         self.params: Dict[str, Any] = declare_table(self, self.specs)
         bind_run(self.params["loop.run_id"])
         self.guard = ParameterGuard(self, self.specs, self._on_params, self.params)
-        self.smc = make_controller(self.params)      # CascadedSMC or the PI baseline
+        self.controller = make_controller(self.params)      # CascadedSMC or the PI baseline
         self.lockstep = self.params["loop.mode"] == "lockstep"
 
         self.pub_cmd = self.create_signal_publisher(JointState, topics.COMMAND, QOS_PUBLISH)
@@ -131,8 +131,9 @@ class ControllerNode(StackNode):
         self._timer = self.create_timer(0.01, self._check_timeout,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
         if not self.lockstep:
+            safety = self.controller.safety
             self._stale_timer = self.create_timer(
-                self.smc.safety.period if self.smc.safety else 0.001, self._check_stale,
+                safety.period if safety else 0.001, self._check_stale,
                 clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f"controller ready: {self.params['controller.type']}, "
@@ -157,21 +158,21 @@ class ControllerNode(StackNode):
         p = self.params
         if any(k.startswith("safety.") for k in changed):
             self.limits = SafetyLimits.from_flat(p)
-            if self.smc.safety is not None:
-                self.smc.safety.limits = self.limits
-            if self.smc.resume is not None:
-                self.smc.resume.limits = self.limits
-        if isinstance(self.smc, PIController):
+            if self.controller.safety is not None:
+                self.controller.safety.limits = self.limits
+            if self.controller.resume is not None:
+                self.controller.resume.limits = self.limits
+        if isinstance(self.controller, PIController):
             if any(k.startswith("controller.pi.") for k in changed):
-                self.smc.gains = PIGains.from_flat(p)
+                self.controller.gains = PIGains.from_flat(p)
         elif any(k.startswith("controller.k_") or k.startswith("controller.boundary")
                  or k == "controller.switching" for k in changed):
-            self.smc.gains = SMCGains.from_flat(p)
+            self.controller.gains = SMCGains.from_flat(p)
         if any(k.startswith("setpoint.tension") for k in changed):
-            self.smc.tension_ref = PiecewiseLinear(p["setpoint.tension.times"],
+            self.controller.tension_ref = PiecewiseLinear(p["setpoint.tension.times"],
                                                    p["setpoint.tension.values"])
         if any(k.startswith("setpoint.line_speed") for k in changed):
-            self.smc.line_speed_ref = PiecewiseLinear(p["setpoint.line_speed.times"],
+            self.controller.line_speed_ref = PiecewiseLinear(p["setpoint.line_speed.times"],
                                                       p["setpoint.line_speed.values"])
 
     def _refuse(self, label: str, what: str, exc: Exception) -> None:
@@ -184,7 +185,7 @@ class ControllerNode(StackNode):
         """Answer a sample that cannot be used with the last good torques (held)."""
         if stamp is None or (self._last_stamp is not None and stamp <= self._last_stamp):
             return
-        m_u, m_r = self.smc.last_torques
+        m_u, m_r = self.controller.last_torques
         self.pub_cmd.publish(command_bytes(stamp, m_u, m_r))
 
     # -- inputs ---------------------------------------------------------------------------
@@ -216,10 +217,11 @@ class ControllerNode(StackNode):
         self._last_meas_wall = now
         if self._stale:
             self._stale = False
-            if self.smc.safety is not None and self.smc.safety.reason == "measurements stale":
-                self.smc.safety.leave()
-            if self.smc.resume is not None:
-                self.smc.resume.request("stale measurements")
+            safety = self.controller.safety
+            if safety is not None and safety.reason == "measurements stale":
+                safety.leave()
+            if self.controller.resume is not None:
+                self.controller.resume.request("stale measurements")
             self.get_logger().info("measurements are back: control resumed (bumpless)")
         if stamp == self._last_stamp and self._last_out is not None:
             cmd, internals = self._last_out   # a re-sent sample: same answer
@@ -277,9 +279,9 @@ class ControllerNode(StackNode):
         if est is ZERO_ESTIMATE and self.params["controller.use_observer"]:
             self.diag.bump("fallback_steps")
         self._pending = None
-        was_safe = self.smc.safety is not None and self.smc.safety.safe
+        was_safe = self.controller.safety is not None and self.controller.safety.safe
         try:
-            out = self.smc.compute(m, est)
+            out = self.controller.compute(m, est)
         except FloatingPointError as exc:       # never publish a non-finite torque
             self.diag.bump("nonfinite_outputs")
             self.get_logger().error(f"{exc}: holding the last good torques",
@@ -288,10 +290,10 @@ class ControllerNode(StackNode):
             self._last_stamp = stamp
             return
         if out.safe_mode and not was_safe:
-            self.get_logger().error(f"safe action: {self.smc.safety.reason}; torques ramped "
+            self.get_logger().error(f"safe action: {self.controller.safety.reason}; torques ramped "
                                     f"to zero at {self.limits.torque_ramp:g} N m/s from the "
                                     f"applied {m.torque_u:.4g} / {m.torque_r:.4g} N m")
-        rs = self.smc.resume
+        rs = self.controller.resume
         if rs is not None and len(rs.events) > self._events_logged:
             for _t, text in rs.events[self._events_logged:]:
                 if text.startswith("resuming"):
@@ -331,8 +333,8 @@ class ControllerNode(StackNode):
                 f"this node was stalled for {tick_gap:.3g} s (its stale-check timer came "
                 "that late): not declaring the measurements stale; processing the queued "
                 "data first, then resuming bumplessly")
-            if self.smc.resume is not None:
-                self.smc.resume.request(f"a {tick_gap:.3g} s stall of this node")
+            if self.controller.resume is not None:
+                self.controller.resume.request(f"a {tick_gap:.3g} s stall of this node")
             return
         since, limit = self._last_meas_wall, timeout
         if self._grace_from is not None and self._grace_from > since:
@@ -352,16 +354,16 @@ class ControllerNode(StackNode):
             if after_stall:
                 # the last commands are from before the stall: the drives have long timed
                 # them out (plant.command_timeout), so the ramp starts from what they apply
-                self.smc.last_torques = (0.0, 0.0)
-            if self.smc.safety is not None:
-                self.smc.safety.enter("measurements stale")
-        if self.smc.safety is not None:
+                self.controller.last_torques = (0.0, 0.0)
+            if self.controller.safety is not None:
+                self.controller.safety.enter("measurements stale")
+        if self.controller.safety is not None:
             # wall-clock ramp: a late timer tick (loaded machine) takes a longer step, so
             # the torques fall at safety.torque_ramp N m/s whatever rate the timer achieves
             dt = None if self._ramp_wall is None else now - self._ramp_wall
             self._ramp_wall = now
-            m_u, m_r = self.smc.safety.ramp(self.smc.last_torques, dt)
-            self.smc.last_torques = (m_u, m_r)
+            m_u, m_r = self.controller.safety.ramp(self.controller.last_torques, dt)
+            self.controller.last_torques = (m_u, m_r)
             stamp = self._last_stamp or 0
             self.pub_cmd.publish(command_bytes(stamp, m_u, m_r))
         self.diag.set("safe_mode", 1.0)

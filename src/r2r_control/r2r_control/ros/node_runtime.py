@@ -811,6 +811,49 @@ class _SliceWake:
             self._slice.set_result(None)
 
 
+def _teardown(node: Optional[Node], ex: Any, node_class: Callable[..., Node],
+              status: int) -> None:
+    """The end of :func:`run_node`: executor, node and context shut down under the exit
+    deadline (``loop.teardown_timeout``), then a bound for the interpreter's own exit."""
+    # Stopping now: a further SIGINT must not abort the teardown (the recorder
+    # finishes its bag in destroy_node()).  SIGINT stays ignored until the process
+    # exits (run_node is the body of main()); the exit deadline still ends a teardown
+    # that hangs.  signal.signal() runs the Python handler of a SIGINT that is already
+    # pending, hence the retry.
+    while True:
+        try:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            break
+        except KeyboardInterrupt:
+            continue
+        except ValueError:  # pragma: no cover - not the main thread
+            break
+    teardown = float((getattr(node, "params", None) or {}).get(
+        "loop.teardown_timeout", _DEFAULT_TEARDOWN))
+    exit_deadline().arm(teardown, status, f"{_logger_name(node_class)}: teardown took "
+                        f"longer than loop.teardown_timeout = {teardown:g} s")
+    if ex is not None:
+        try:
+            ex.shutdown()
+        except Exception:  # pragma: no cover - context already gone
+            pass
+    if node is not None:
+        try:
+            node.destroy_node()
+        except Exception:  # pragma: no cover
+            pass
+    rclpy.try_shutdown()
+    # The teardown is over; what is left is the interpreter's own exit (finalisation:
+    # signal handlers back to their defaults, objects and C++ statics destroyed).  Seen
+    # once in CI: a recorder that had closed its bag and said "shutting down (status
+    # 0)" never finished that exit and was killed by the launcher's SIGTERM (-15).  So
+    # the exit gets a bound of its own, _EXIT_GRACE, far above a healthy exit, after
+    # which the native timer ends the process with the same status.
+    exit_deadline().arm(_EXIT_GRACE, status, f"{_logger_name(node_class)}: the "
+                        f"interpreter's exit took longer than {_EXIT_GRACE:g} s",
+                        replace=True)
+
+
 def run_node(node_class: Callable[..., Node], args: Optional[Sequence[str]] = None, *,
              executor: ExecutorChoice = "events",
              node_kwargs: Optional[Mapping[str, Any]] = None) -> int:
@@ -896,43 +939,7 @@ def run_node(node_class: Callable[..., Node], args: Optional[Sequence[str]] = No
             "unhandled exception:\n" + traceback.format_exc())
         status = 1
     finally:
-        # Stopping now: a further SIGINT must not abort the teardown (the recorder
-        # finishes its bag in destroy_node()).  SIGINT stays ignored until the process
-        # exits (run_node is the body of main()); the exit deadline still ends a teardown
-        # that hangs.  signal.signal() runs the Python handler of a SIGINT that is already
-        # pending, hence the retry.
-        while True:
-            try:
-                signal.signal(signal.SIGINT, signal.SIG_IGN)
-                break
-            except KeyboardInterrupt:
-                continue
-            except ValueError:  # pragma: no cover - not the main thread
-                break
-        teardown = float((getattr(node, "params", None) or {}).get(
-            "loop.teardown_timeout", _DEFAULT_TEARDOWN))
-        exit_deadline().arm(teardown, status, f"{_logger_name(node_class)}: teardown took "
-                            f"longer than loop.teardown_timeout = {teardown:g} s")
-        if ex is not None:
-            try:
-                ex.shutdown()
-            except Exception:  # pragma: no cover - context already gone
-                pass
-        if node is not None:
-            try:
-                node.destroy_node()
-            except Exception:  # pragma: no cover
-                pass
-        rclpy.try_shutdown()
-        # The teardown is over; what is left is the interpreter's own exit (finalisation:
-        # signal handlers back to their defaults, objects and C++ statics destroyed).  Seen
-        # once in CI: a recorder that had closed its bag and said "shutting down (status
-        # 0)" never finished that exit and was killed by the launcher's SIGTERM (-15).  So
-        # the exit gets a bound of its own, _EXIT_GRACE, far above a healthy exit, after
-        # which the native timer ends the process with the same status.
-        exit_deadline().arm(_EXIT_GRACE, status, f"{_logger_name(node_class)}: the "
-                            f"interpreter's exit took longer than {_EXIT_GRACE:g} s",
-                            replace=True)
+        _teardown(node, ex, node_class, status)
     return status
 
 

@@ -25,6 +25,7 @@ from sensor_msgs.msg import JointState
 from r2r_control.dataio import topics
 from r2r_control.core.observers import FuzzyObserver, HighGainObserver, make_observer
 from r2r_control.core.parameters import node_table
+from r2r_control.core.parameter_groups import RunParameters
 from r2r_control.core.safety import SafetyLimits, check_measurement
 from r2r_control.core.stamp_window import AHEAD, StampWindow
 from r2r_control.ros.messages import (BadMessage, Diagnostics, bind_run, estimate_bytes,
@@ -79,16 +80,15 @@ class ObserverNode(StackNode):
         self.params.update(changed)
         p = self.params
         self.limits = SafetyLimits.from_flat(p)
+        groups = RunParameters.from_flat(p, check=False)   # validated when they were set
         if isinstance(self.observer, HighGainObserver):
-            self.observer.set_eps((p["observer.hgdob.eps_tension"],
-                                   p["observer.hgdob.eps_unwinder"],
-                                   p["observer.hgdob.eps_rewinder"]))
+            hg = groups.observer.hgdob
+            self.observer.set_eps((hg.eps_tension, hg.eps_unwinder, hg.eps_rewinder))
         elif isinstance(self.observer, FuzzyObserver):
-            f = "observer.fuzzy."
+            fz = groups.observer.fuzzy
             self.observer.set_adaptation(
-                (p[f + "sigma_tension"], p[f + "sigma_unwinder"], p[f + "sigma_rewinder"]),
-                (p[f + "bound_tension"], p[f + "bound_unwinder"], p[f + "bound_rewinder"]),
-                p[f + "leakage"])
+                (fz.sigma_tension, fz.sigma_unwinder, fz.sigma_rewinder),
+                (fz.bound_tension, fz.bound_unwinder, fz.bound_rewinder), fz.leakage)
 
     def _refuse(self, label: str, what: str, exc: Exception) -> None:
         self.diag.bump(label)

@@ -84,6 +84,7 @@ class PIController(Controller):
         self.resume = resume
         self._lim_u = nominal.unwinder.torque_limit
         self._lim_r = nominal.rewinder.torque_limit
+        self.torque_limits = (self._lim_u, self._lim_r)
         self._es = nominal.web.stiffness
         self._L = nominal.web.span_length
         self._T_in = nominal.web.entry_tension

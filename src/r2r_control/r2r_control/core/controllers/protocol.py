@@ -17,6 +17,8 @@ class Controller(Protocol):
     #: The torques (M_u, M_r) of the last command: what a node holds when it cannot
     #: compute, and where the safe action's ramp to zero starts (its steps write it).
     last_torques: Tuple[float, float]
+    #: The drive limits (|M_u|, |M_r| at most), N m, that its commands are clipped to.
+    torque_limits: Tuple[float, float]
 
     def compute(self, m: Measurement,
                 estimate: Optional[DisturbanceEstimate] = None) -> ControlOutput:

@@ -147,6 +147,7 @@ class CascadedSMC(Controller):
         self.line_speed_ref = line_speed_ref
         self._lim_u = nominal.unwinder.torque_limit
         self._lim_r = nominal.rewinder.torque_limit
+        self.torque_limits = (self._lim_u, self._lim_r)
 
     @classmethod
     def from_params(cls, p: RunParameters, safety: bool = True) -> "CascadedSMC":
