@@ -1,36 +1,16 @@
 """No function of the package over about 60 lines of code (issue 12), unless its
-docstring says why ("Long on purpose: ..."), and the long ones left from before only
-shrink.
+docstring says why ("Long on purpose: ...").
 
 Code lines: the lines of the body after the docstring that are neither blank nor only a
-comment.  ``KNOWN_LONG`` is the list of the functions that were longer when the rule came
-in, each with the length it may not exceed; splitting one lowers or removes its entry.
+comment (a nested function's lines count for the function around it too).
 """
 
 import ast
 import pathlib
 
-import pytest
-
 PACKAGE = pathlib.Path(__file__).resolve().parents[1] / "src" / "r2r_control" / "r2r_control"
 LIMIT = 60
 REASON = "Long on purpose:"
-
-#: function (path in the package : qualified name) -> code lines it may not exceed
-KNOWN_LONG = {
-    "sweep.py:main": 109,
-    "ros/replay_node.py:Plan.__init__": 99,
-    "compare.py:main": 97,
-    "report.py:_write_figures": 93,
-    "ros/node_runtime.py:run_node": 66,
-    "launcher.py:_run_stack": 82,
-    "ros/recorder_node.py:RecorderNode.__init__": 76,
-    "sweep.py:write_plot": 72,
-    "ros/recorder_node.py:RecorderNode._callback": 69,
-    "ros/replay_node.py:replay": 68,
-    "core/simulation.py:simulate": 65,
-    "report.py:report": 64,
-}
 
 
 def code_lines(lines, node) -> int:
@@ -70,16 +50,15 @@ def test_code_lines_counts_what_it_says():
 
 def test_no_new_long_function():
     long = {key: (n, doc) for key, n, doc in functions() if n > LIMIT}
-    unexplained = {key: n for key, (n, doc) in long.items()
-                   if key not in KNOWN_LONG and REASON not in (doc or "")}
+    unexplained = {key: n for key, (n, doc) in long.items() if REASON not in (doc or "")}
     assert not unexplained, (f"functions over {LIMIT} code lines (split them, or say why in "
                              f"the docstring with {REASON!r}): {unexplained}")
 
 
-@pytest.mark.parametrize("key", sorted(KNOWN_LONG))
-def test_known_long_functions_only_shrink(key):
-    found = {k: n for k, n, _doc in functions()}
-    assert key in found, f"{key} is gone or renamed: remove it from KNOWN_LONG"
-    assert found[key] <= KNOWN_LONG[key], (key, found[key])
-    if found[key] <= LIMIT:
-        pytest.fail(f"{key} is {found[key]} lines now: remove it from KNOWN_LONG")
+def test_a_long_function_is_found_and_a_reason_excuses_it():
+    body = "".join(f"    x{i} = {i}\n" for i in range(LIMIT + 1))
+    for doc, excused in (("", False), ('    """Long on purpose: a table."""\n', True)):
+        node = ast.parse(f"def f():\n{doc}{body}").body[0]
+        n = code_lines(f"def f():\n{doc}{body}".splitlines(), node)
+        assert n == LIMIT + 1
+        assert (REASON in (ast.get_docstring(node) or "")) is excused

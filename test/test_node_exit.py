@@ -76,7 +76,7 @@ def test_native_hang_holding_the_gil_ends_with_the_nodes_status(ros_env, where):
     teardown or in the interpreter's exit after run_node returned (seen in CI: a
     controller ended -14 by SIGALRM in its teardown, a recorder -15 by the launcher's
     SIGTERM in its exit): the process ends with the node's own status, 4, within the
-    bound (teardown: loop.teardown_timeout 1 s + 1.5 s; exit: 3 s + 1.5 s), and a hung
+    bound (teardown: loop.teardown_timeout 1 s + 2 s; exit: 3 s + 2 s), and a hung
     teardown leaves every thread's stack in its output."""
     hang = ["--hang-teardown", "60"] if where == "teardown" else ["--hang-exit", "60"]
     proc = _start(HANGING, ["--exit-after", "20", "--status", "4", *hang, "--native",
@@ -86,7 +86,7 @@ def test_native_hang_holding_the_gil_ends_with_the_nodes_status(ros_env, where):
     rc, took, out = _finish(proc, 30.0)
     print(f"native hang in the {where}: exit {rc} {took:.2f} s after it began\n{out}")
     assert rc == 4, out
-    bound = 1.0 + 1.5 if where == "teardown" else 3.0 + 1.5
+    bound = 1.0 + 2.0 if where == "teardown" else 3.0 + 2.0
     assert took < bound + 2.0, took
     if where == "teardown":
         assert "most recent call first" in out, out

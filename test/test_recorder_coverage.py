@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import time
 
 import pytest
 
@@ -99,6 +100,14 @@ def test_exit_deadline_ends_the_process_with_its_status(replace, expect):
     assert ("second" if replace else "first") in proc.stderr
 
 
+def _armed_at(stdout: str) -> float:
+    """The child's ``time.monotonic()`` when it armed the deadline (one system-wide
+    clock): bounds are measured from there, not from an interpreter start-up that a
+    loaded machine may make take seconds."""
+    line = next(ln for ln in stdout.splitlines() if ln.startswith("ARMED "))
+    return float(line.split()[1])
+
+
 @pytest.mark.parametrize("words, expect", [("none", 7), ("pending", 1), ("done", 7)])
 def test_exit_deadline_of_a_process_hung_in_native_code(words, expect):
     """A main thread that holds the GIL in native code (libc ``sleep`` called through
@@ -108,6 +117,7 @@ def test_exit_deadline_of_a_process_hung_in_native_code(words, expect):
     not 30 s later; with last words still pending (they could not run), status 1."""
     code = textwrap.dedent(f"""
         import ctypes
+        import time
         from r2r_control.ros.node_runtime import exit_deadline
         def close_bag():
             print("last words ran")
@@ -115,18 +125,16 @@ def test_exit_deadline_of_a_process_hung_in_native_code(words, expect):
             exit_deadline().last_words(close_bag)
         if "{words}" == "done":
             exit_deadline().last_words_done(close_bag)
-        exit_deadline().arm(0.5, 7, "teardown")
-        ctypes.PyDLL(None).sleep(30)   # the hung call: line 11
+        exit_deadline().arm(0.5, 7, "teardown"); print("ARMED", time.monotonic(), flush=True)
+        ctypes.PyDLL(None).sleep(30)   # the hung call: line 12
     """)
-    import time
-    t0 = time.monotonic()
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=60, env=dict(os.environ))
-    took = time.monotonic() - t0
+    took = time.monotonic() - _armed_at(proc.stdout)
     assert proc.returncode == expect, (proc.returncode, proc.stderr)
-    assert took < 0.5 + 2.0 + 5.0, took
+    assert took < 0.5 + 2.0 + 2.0, took       # deadline + native delay + a loaded machine
     assert "most recent call first" in proc.stderr, proc.stderr
-    assert 'File "<string>", line 11' in proc.stderr, proc.stderr
+    assert 'File "<string>", line 12' in proc.stderr, proc.stderr
     assert "last words ran" not in proc.stdout
 
 
@@ -157,17 +165,16 @@ def test_exit_deadline_backstop_when_the_native_exit_cannot_run():
     holding the GIL, ``_ALARM_AFTER`` after the deadline."""
     code = textwrap.dedent("""
         import ctypes
+        import time
         from r2r_control.ros import native_exit
         native_exit.NativeExitTimer.set = lambda self, seconds, status: False
         from r2r_control.ros.node_runtime import exit_deadline
-        exit_deadline().arm(0.3, 0, "teardown")
+        exit_deadline().arm(0.3, 0, "teardown"); print("ARMED", time.monotonic(), flush=True)
         ctypes.PyDLL(None).sleep(30)
     """)
     import signal
-    import time
-    t0 = time.monotonic()
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=60, env=dict(os.environ))
-    took = time.monotonic() - t0
+    took = time.monotonic() - _armed_at(proc.stdout)
     assert proc.returncode == -signal.SIGALRM, (proc.returncode, proc.stderr)
-    assert took < 0.3 + 2.5 + 5.0, took
+    assert took < 0.3 + 3.0 + 2.0, took

@@ -154,7 +154,8 @@ def default_scenario_file() -> str:
         return ""
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``python -m r2r_control.compare``."""
     parser = argparse.ArgumentParser(
         prog="compare", description=__doc__.split("\n")[0],
         epilog="exit status: 0 every run finished; 3 every run analysed, but one or more "
@@ -182,22 +183,53 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--write-parameter-groups", metavar="FILE", default=None,
                         help="write the typed parameter groups (core/parameter_groups.py) and "
                              "exit")
-    args = parser.parse_args(argv)
+    return parser
 
-    if args.write_parameter_groups:
-        with open(args.write_parameter_groups, "w", encoding="utf-8") as fh:
-            fh.write(P.parameter_groups_source())
-        print(f"wrote {args.write_parameter_groups}")
-        return 0
-    if args.write_parameter_docs:
-        with open(args.write_parameter_docs, "w", encoding="utf-8") as fh:
-            fh.write(P.parameters_markdown())
-        print(f"wrote {args.write_parameter_docs}")
-        return 0
-    if args.write_template:
-        with open(args.write_template, "w", encoding="utf-8") as fh:
-            fh.write(P.template_yaml())
-        print(f"wrote {args.write_template}")
+
+def write_requested_file(args) -> bool:
+    """Write the first file asked for by ``--write-parameter-groups``,
+    ``--write-parameter-docs`` or ``--write-template``; False if none was."""
+    for path, text in ((args.write_parameter_groups, P.parameter_groups_source),
+                       (args.write_parameter_docs, P.parameters_markdown),
+                       (args.write_template, P.template_yaml)):
+        if path:
+            with open(path, "w", encoding="utf-8") as fh:
+                fh.write(text())
+            print(f"wrote {path}")
+            return True
+    return False
+
+
+def selected_runs(args) -> Dict[str, Dict[str, str]]:
+    """The runs of the comparison: the paper's, the PI baseline unless ``--no-pi``, the
+    sgn runs with ``--with-sign``."""
+    runs = dict(PAPER_RUNS)
+    if not args.no_pi:
+        runs.update(BASELINE_RUNS)
+    if args.with_sign:
+        runs.update(SIGN_RUNS)
+    return runs
+
+
+def write_comparison_files(output: str, summaries: Dict[str, dict],
+                           ended: Dict[str, str]) -> str:
+    """Write ``comparison.md`` (the table, with the runs that ended early) and
+    ``comparison.json`` to ``output``; the table text."""
+    table = comparison_table(summaries)
+    if ended:
+        table += "\nRuns that ended early (metrics over the samples up to the end):\n\n" + \
+            "".join(f"* {name}: {reason}\n" for name, reason in ended.items())
+    with open(os.path.join(output, "comparison.md"), "w", encoding="utf-8") as fh:
+        fh.write(table)
+    with open(os.path.join(output, "comparison.json"), "w", encoding="utf-8") as fh:
+        json.dump(summaries, fh, indent=2, sort_keys=True)
+    return table
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """``python -m r2r_control.compare``: run the comparison; the exit status."""
+    args = build_parser().parse_args(argv)
+    if write_requested_file(args):
         return 0
     param_files = args.params_file or [f for f in [default_scenario_file()] if f]
     extra = {} if args.duration is None else {"loop.duration": args.duration}
@@ -212,11 +244,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"compare: {output} exists already; choose another --output (nothing was "
               "overwritten)", file=sys.stderr)
         return 2
-    runs = dict(PAPER_RUNS)
-    if not args.no_pi:
-        runs.update(BASELINE_RUNS)
-    if args.with_sign:
-        runs.update(SIGN_RUNS)
+    runs = selected_runs(args)
     print(f"{args.backend} comparison ({', '.join(param_files)}): {params['loop.duration']:g} s "
           f"at {params['loop.rate_hz']:g} Hz, {len(runs)} runs -> {output}")
     # SIGTERM stops the job like Ctrl-C (each stack run handles both itself)
@@ -226,14 +254,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         summaries = run_comparison(params, runs, output, backend=args.backend,
                                    param_files=param_files, extra_overrides=extra,
                                    ended=ended)
-        table = comparison_table(summaries)
-        if ended:
-            table += "\nRuns that ended early (metrics over the samples up to the end):\n\n" + \
-                "".join(f"* {name}: {reason}\n" for name, reason in ended.items())
-        with open(os.path.join(output, "comparison.md"), "w", encoding="utf-8") as fh:
-            fh.write(table)
-        with open(os.path.join(output, "comparison.json"), "w", encoding="utf-8") as fh:
-            json.dump(summaries, fh, indent=2, sort_keys=True)
+        table = write_comparison_files(output, summaries, ended)
         print()
         print(table)
         if not args.no_figures:

@@ -393,6 +393,33 @@ def fresh_log_dir(name: str, root: str = os.path.join("log", "runs")) -> str:
 
 def _run_stack(latch, param_files, bag_path, overrides, mode, timeout, log_dir, env, record,
                log) -> StackResult:
+    """Check the settings, start the nodes, watch and stop them, judge the run."""
+    flat, common, mode, timeout = _run_settings(param_files, overrides, mode, timeout)
+    nodes = list(NODES if record else NODES[:-1])
+    bag_path, log_dir = _run_paths(bag_path, log_dir, record)
+
+    procs: Dict[str, subprocess.Popen] = {}
+    files = []
+    t0 = time.monotonic()
+    timed_out = False
+    try:
+        _start_nodes(latch, nodes, procs, files, param_files, bag_path, common, mode, record,
+                     log_dir, env)
+        if procs:
+            log(f"started {', '.join(f'{n} (pid {p.pid})' for n, p in procs.items())}; "
+                f"run id {common.get('loop.run_id') or flat['loop.run_id']}; logs in {log_dir}")
+        timed_out = _watch_nodes(latch, procs, t0, timeout, log)
+        _stop_nodes(latch, procs, nodes, log)
+    finally:
+        for f in files:
+            f.close()
+    result = _stack_result(latch, procs, bag_path, record, t0, log_dir, timed_out, timeout)
+    _log_failed_nodes(result.returncodes, log_dir, log)
+    return result
+
+
+def _run_settings(param_files, overrides, mode, timeout):
+    """``(flat parameters, common -p overrides, loop mode, timeout)`` of a run."""
     flat = P.load_parameter_files(list(param_files)) if param_files else P.validate(P.defaults())
     common: Dict[str, str] = dict(overrides or {})
     if mode:
@@ -404,7 +431,11 @@ def _run_stack(latch, param_files, bag_path, overrides, mode, timeout, log_dir, 
     rate = float(common.get("loop.rate_hz", flat["loop.rate_hz"]))
     if timeout is None:
         timeout = default_timeout(duration, rate)
-    nodes = list(NODES if record else NODES[:-1])
+    return flat, common, mode, timeout
+
+
+def _run_paths(bag_path, log_dir, record):
+    """``(bag path, log folder)``: the bag checked (when recording), the log folder made."""
     if record:
         if bag_path is None:
             from .ros.recorder_node import default_bag_path  # noqa: WPS433 (rclpy import)
@@ -415,74 +446,89 @@ def _run_stack(latch, param_files, bag_path, overrides, mode, timeout, log_dir, 
     log_dir = log_dir or fresh_log_dir(os.path.basename(
         os.path.normpath(bag_path)) if bag_path else f"run_{os.getpid()}")
     os.makedirs(log_dir, exist_ok=True)
+    return bag_path, log_dir
 
-    procs: Dict[str, subprocess.Popen] = {}
-    files = []
-    t0 = time.monotonic()
-    timed_out = False
 
-    def stop(why: str) -> None:
-        log(why)
-        # SIGINT to each node once its handler is in place (see signal_and_wait)
-        signal_and_wait(procs.values(), signal.SIGINT, 10.0, ready_timeout=NODE_READY_TIMEOUT)
+def _start_nodes(latch, nodes, procs, files, param_files, bag_path, common, mode, record,
+                 log_dir, env) -> None:
+    """Start ``nodes`` in order into ``procs`` (their logs into ``files``), none once a
+    signal came."""
+    for node in nodes:
+        if latch.received:
+            break
+        out = open(os.path.join(log_dir, f"{node}.log"), "wb")
+        files.append(out)
+        # own process group: a Ctrl-C in the terminal reaches only the launcher, which
+        # passes exactly one SIGINT on to each node.  SIGINT ignored until the node
+        # installs its own handler: a SIGINT during its imports would raise a
+        # KeyboardInterrupt there (a traceback, exit 1), so none is sent before.
+        cmd = node_command(node, param_files,
+                           node_overrides(node, bag_path, common, mode, record))
+        procs[node] = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT,
+                                       env=env if env is not None else os.environ.copy(),
+                                       process_group=0, preexec_fn=_ignore_sigint)
 
-    try:
-        for node in nodes:
-            if latch.received:
-                break
-            out = open(os.path.join(log_dir, f"{node}.log"), "wb")
-            files.append(out)
-            # own process group: a Ctrl-C in the terminal reaches only the launcher, which
-            # passes exactly one SIGINT on to each node.  SIGINT ignored until the node
-            # installs its own handler: a SIGINT during its imports would raise a
-            # KeyboardInterrupt there (a traceback, exit 1), so none is sent before.
-            cmd = node_command(node, param_files,
-                               node_overrides(node, bag_path, common, mode, record))
-            procs[node] = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT,
-                                           env=env if env is not None else os.environ.copy(),
-                                           process_group=0, preexec_fn=_ignore_sigint)
-        if procs:
-            log(f"started {', '.join(f'{n} (pid {p.pid})' for n, p in procs.items())}; "
-                f"run id {common.get('loop.run_id') or flat['loop.run_id']}; logs in {log_dir}")
-        while any(p.poll() is None for p in procs.values()):
-            if latch.received:
-                stop(f"interrupted ({signal.Signals(latch.first).name}): stopping the nodes "
-                     "(SIGINT)")
-                break
-            if time.monotonic() - t0 > timeout:
-                timed_out = True
-                stop(f"timeout after {timeout:g} s: stopping the nodes")
-                break
-            failed_early = [n for n, p in procs.items() if p.poll() not in (None, 0)
-                            and not (n == "plant" and p.returncode == PLANT_ENDED_EARLY)]
-            if failed_early:
-                stop(f"node(s) failed: {', '.join(failed_early)}; stopping the others")
-                break
-            time.sleep(0.05)
-        if latch.received and len(procs) < len(nodes):
-            log(f"interrupted ({signal.Signals(latch.first).name}) before every node was "
-                "started" + ("; stopping the started ones (SIGINT)" if procs else ""))
-            signal_and_wait(procs.values(), signal.SIGINT, 10.0,
-                            ready_timeout=NODE_READY_TIMEOUT)
-        signal_and_wait(procs.values(), signal.SIGTERM, 5.0)
-        signal_and_wait(procs.values(), signal.SIGKILL, 5.0)
-    finally:
-        for f in files:
-            f.close()
+
+def _stop_with_sigint(procs, why: str, log) -> None:
+    """Log ``why`` and stop the nodes with SIGINT."""
+    log(why)
+    # SIGINT to each node once its handler is in place (see signal_and_wait)
+    signal_and_wait(procs.values(), signal.SIGINT, 10.0, ready_timeout=NODE_READY_TIMEOUT)
+
+
+def _watch_nodes(latch, procs, t0: float, timeout: float, log) -> bool:
+    """Wait for the nodes to exit; stop them on a signal, the timeout or a failed node.
+    Return whether the timeout struck."""
+    while any(p.poll() is None for p in procs.values()):
+        if latch.received:
+            _stop_with_sigint(procs, f"interrupted ({signal.Signals(latch.first).name}): "
+                              "stopping the nodes (SIGINT)", log)
+            break
+        if time.monotonic() - t0 > timeout:
+            _stop_with_sigint(procs, f"timeout after {timeout:g} s: stopping the nodes", log)
+            return True
+        failed_early = [n for n, p in procs.items() if p.poll() not in (None, 0)
+                        and not (n == "plant" and p.returncode == PLANT_ENDED_EARLY)]
+        if failed_early:
+            _stop_with_sigint(procs, f"node(s) failed: {', '.join(failed_early)}; stopping "
+                              "the others", log)
+            break
+        time.sleep(0.05)
+    return False
+
+
+def _stop_nodes(latch, procs, nodes, log) -> None:
+    """SIGINT to the started nodes if a signal cut the start short; then SIGTERM and
+    SIGKILL to any still running."""
+    if latch.received and len(procs) < len(nodes):
+        log(f"interrupted ({signal.Signals(latch.first).name}) before every node was "
+            "started" + ("; stopping the started ones (SIGINT)" if procs else ""))
+        signal_and_wait(procs.values(), signal.SIGINT, 10.0,
+                        ready_timeout=NODE_READY_TIMEOUT)
+    signal_and_wait(procs.values(), signal.SIGTERM, 5.0)
+    signal_and_wait(procs.values(), signal.SIGKILL, 5.0)
+
+
+def _stack_result(latch, procs, bag_path, record, t0: float, log_dir, timed_out: bool,
+                  timeout: float) -> StackResult:
+    """The :class:`StackResult` of the exited nodes and the bag."""
     codes = {n: p.returncode for n, p in procs.items()}
     interrupted = bool(latch.received)
     status = end_status(bag_path) if record else None
     state, reason, failed, incomplete, interrupted = _outcome_of(codes, status, interrupted)
-    result = StackResult(bag_path if "recorder" in procs else None, codes,
-                         time.monotonic() - t0, log_dir,
-                         timed_out, failed, interrupted, latch.first, state, reason,
-                         incomplete, status, timeout)
+    return StackResult(bag_path if "recorder" in procs else None, codes,
+                       time.monotonic() - t0, log_dir,
+                       timed_out, failed, interrupted, latch.first, state, reason,
+                       incomplete, status, timeout)
+
+
+def _log_failed_nodes(codes, log_dir, log) -> None:
+    """Log the end of the log of every node that did not exit 0."""
     for n, c in codes.items():
         if c != 0:
             tail = open(os.path.join(log_dir, f"{n}.log"), "rb").read()[-2000:]
             log(f"--- {n} exited {c}; last lines of its log:\n"
                 + tail.decode("utf-8", "replace"))
-    return result
 
 
 def _parse_overrides(items: Sequence[str]) -> Dict[str, str]:

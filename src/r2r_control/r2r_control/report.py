@@ -244,6 +244,7 @@ def write_figures(runs: List[_Run], output: str, transient: float,
 
 def _write_figures(plt, runs: List[_Run], output: str, transient: float,
                    same: Dict[str, bool]) -> List[str]:
+    """Draw every figure in :data:`FIGURES` order; return the paths written."""
     colors = _colors(plt, len(runs))
     written = []
 
@@ -252,10 +253,20 @@ def _write_figures(plt, runs: List[_Run], output: str, transient: float,
         written.append(p)
         return p
 
+    zoom_note = f"t $\\geq$ {transient:g} s (after the transient)"
+    _write_disturbance_figures(plt, runs, colors, same, zoom_note, path)
+    _write_tracking_figures(plt, runs, colors, same, zoom_note, path)
+    _write_angular_speed_figure(plt, runs, colors, path)
+    _write_torque_figures(plt, runs, colors, path)
+    _write_comparison_figure(plt, runs, colors, same, zoom_note, path)
+    return written
+
+
+def _write_disturbance_figures(plt, runs, colors, same, zoom_note: str, path) -> None:
+    """Figs. 5-7: each disturbance and its estimates, whole run and zoom."""
     titles = {"T": "Fig. 5: tension disturbance $d_T$ and its estimates",
               "u": "Fig. 6: unwinder disturbance $d_u$ and its estimates",
               "r": "Fig. 7: rewinder disturbance $d_r$ and its estimates"}
-    zoom_note = f"t $\\geq$ {transient:g} s (after the transient)"
     for ch, name in (("T", "fig05_d_T.png"), ("u", "fig06_d_u.png"), ("r", "fig07_d_r.png")):
         fig, axes = plt.subplots(2, 1, figsize=(8, 7))
         for ax, suffix in zip(axes, ("", "_zoom")):
@@ -266,6 +277,9 @@ def _write_figures(plt, runs: List[_Run], output: str, transient: float,
         axes[1].set_title(zoom_note, fontsize=10)
         _finish(fig, path(name), plt)
 
+
+def _write_tracking_figures(plt, runs, colors, same, zoom_note: str, path) -> None:
+    """Figs. 8-10: tension, tension error, line speed, whole run and zoom."""
     for name, key, ref_key, ylabel, title, ref_label in (
             ("fig08_tension.png", "tension", "tension_ref", "T [N]",
              "Fig. 8: web tension", "set point $T_d$"),
@@ -288,6 +302,9 @@ def _write_figures(plt, runs: List[_Run], output: str, transient: float,
         axes[1].set_title(zoom_note, fontsize=10)
         _finish(fig, path(name), plt)
 
+
+def _write_angular_speed_figure(plt, runs, colors, path) -> None:
+    """Fig. 11: the two roll angular speeds."""
     fig, axes = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
     for ax, key, ylabel, what in ((axes[0], "omega_u", "$\\omega_u$ [rad/s]", "unwinder"),
                                   (axes[1], "omega_r", "$\\omega_r$ [rad/s]", "rewinder")):
@@ -300,6 +317,9 @@ def _write_figures(plt, runs: List[_Run], output: str, transient: float,
     fig.suptitle("Fig. 11: roll angular speeds")
     _finish(fig, path("fig11_angular_speeds.png"), plt)
 
+
+def _write_torque_figures(plt, runs, colors, path) -> None:
+    """Figs. 12-13: the commanded torques."""
     for name, key, ylabel, title in (
             ("fig12_torque_u.png", "torque_u", "$M_u$ [N m]", "Fig. 12: unwinder torque"),
             ("fig13_torque_r.png", "torque_r", "$M_r$ [N m]", "Fig. 13: rewinder torque")):
@@ -312,6 +332,9 @@ def _write_figures(plt, runs: List[_Run], output: str, transient: float,
         ax.legend(loc="best", fontsize=8)
         _finish(fig, path(name), plt)
 
+
+def _write_comparison_figure(plt, runs, colors, same, zoom_note: str, path) -> None:
+    """``comparison.png``: the 3x2 grid for the README."""
     fig, axes = plt.subplots(3, 2, figsize=(13, 11))
     ax = axes[0, 0]
     _runs_lines(ax, runs, colors, "tension")
@@ -342,7 +365,6 @@ def _write_figures(plt, runs: List[_Run], output: str, transient: float,
         ax.legend(loc="best", fontsize=7)
     fig.suptitle("R2R tension control: " + ", ".join(r.label for r in runs))
     _finish(fig, path("comparison.png"), plt)
-    return written
 
 
 # ------------------------------------------------------------------------------------
@@ -510,9 +532,17 @@ def report(bags: Sequence[str], output: str, labels: Optional[Sequence[str]] = N
         Wrong number of labels, no bag, a ``transient`` that is not a finite time >= 0
         or ``max_points`` not an integer >= 4.
     """
-    from .dataio.run_data import load_run
-
     say = log or (lambda _line: None)
+    bags, labels = _checked_arguments(bags, labels, transient, max_points)
+    _check_output(output, force, strict=False)
+    runs, rows, same = _read_runs(bags, labels, transient, max_points, figures, warn, say)
+    _write_report(output, runs, rows, same, transient, figures, say)
+    return rows
+
+
+def _checked_arguments(bags: Sequence[str], labels: Optional[Sequence[str]],
+                       transient: float, max_points: int) -> Tuple[List[str], List[str]]:
+    """``(bags, labels)`` as lists of str; ValueError for bad arguments of :func:`report`."""
     bags = [str(b) for b in bags]
     if not bags:
         raise ValueError("no bag given")
@@ -529,7 +559,13 @@ def report(bags: Sequence[str], output: str, labels: Optional[Sequence[str]] = N
         raise ValueError(f"{len(labels)} labels for {len(bags)} bags")
     if len(set(labels)) != len(labels):
         raise ValueError(f"labels must be unique, got {labels}")
-    _check_output(output, force, strict=False)
+    return bags, labels
+
+
+def _read_runs(bags: List[str], labels: List[str], transient: float, max_points: int,
+               figures: bool, warn, say):
+    """Read the bags one at a time: ``(plot runs, metrics rows, same_across_runs)``."""
+    from .dataio.run_data import load_run
 
     runs: List[_Run] = []
     rows: Dict[str, Dict[str, Any]] = {}
@@ -560,7 +596,12 @@ def report(bags: Sequence[str], output: str, labels: Optional[Sequence[str]] = N
         say(f"report: [{i + 1}/{len(bags)}] {label}: {bag}: {n} samples "
             f"({row['duration']:.3g} s of run{state}), read in {t_load:.2f} s, "
             f"{time.perf_counter() - t0:.2f} s with the metrics")
+    return runs, rows, same
 
+
+def _write_report(output: str, runs: List[_Run], rows: Dict[str, Dict[str, Any]],
+                  same: Dict[str, bool], transient: float, figures: bool, say) -> None:
+    """Write the figures (if ``figures``), ``metrics.md`` and ``metrics.json``."""
     os.makedirs(output, exist_ok=True)
     t0 = time.perf_counter()
     if figures:
@@ -576,7 +617,6 @@ def report(bags: Sequence[str], output: str, labels: Optional[Sequence[str]] = N
         }), fh, indent=2, sort_keys=False, allow_nan=False)
     say(f"report: {len(FIGURES) if figures else 0} figures, metrics.md, metrics.json -> "
         f"{output} ({time.perf_counter() - t0:.2f} s)")
-    return rows
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:

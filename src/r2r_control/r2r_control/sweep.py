@@ -818,6 +818,95 @@ def best_params_yaml(plan: SweepPlan, run: Mapping[str, Any], note: str) -> str:
     return f"# {note}\n# Give it after the sweep's base parameter files.\n" + body
 
 
+def _plot_one_parameter(plan: SweepPlan, y, objective: str, best: Optional[int]):
+    """Figure of a one-parameter grid: the objective against the parameter."""
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    name = plan.grid_names[0]
+    x = [run[name] for run in plan.runs]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    numeric = all(_finite(v) for v in x)
+    xs = np.array(x, dtype=float) if numeric else np.arange(len(x))
+    ax.plot(xs, y, "o-")
+    if not numeric:
+        ax.set_xticks(xs, [str(v) for v in x])
+    elif min(xs) > 0 and max(xs) / min(xs) > 20:
+        ax.set_xscale("log")
+    if best is not None:
+        ax.plot([xs[best]], [y[best]], "r*", ms=14, label=f"best: {_fmt(x[best])}")
+        ax.legend()
+    ax.set_xlabel(name)
+    ax.set_ylabel(objective)
+    ax.grid(True, alpha=0.3)
+    return fig
+
+
+def _plot_two_parameters(plan: SweepPlan, y, objective: str, best: Optional[int]):
+    """Figure of a two-parameter grid: a heat map of the objective, the best run starred."""
+    import matplotlib.pyplot as plt
+
+    (n1, v1), (n2, v2) = [(n, list(dict.fromkeys(run[n] for run in plan.runs)))
+                          for n in plan.grid_names]
+    z = y.reshape(len(v1), len(v2))
+    fig, ax = plt.subplots(figsize=(1.6 + 1.1 * len(v2), 1.4 + 0.8 * len(v1)))
+    im = ax.imshow(z, origin="lower", aspect="auto", cmap="viridis")
+    ax.set_xticks(range(len(v2)), [_fmt(v) for v in v2])
+    ax.set_yticks(range(len(v1)), [_fmt(v) for v in v1])
+    ax.set_xlabel(n2)
+    ax.set_ylabel(n1)
+    for i in range(len(v1)):
+        for j in range(len(v2)):
+            k = i * len(v2) + j
+            ax.text(j, i, f"{z[i, j]:.3g}" + (" *" if k == best else ""), ha="center",
+                    va="center", color="w", fontsize=8)
+    fig.colorbar(im, ax=ax, label=objective)
+    return fig
+
+
+def _plot_grid_runs(rows: Sequence[Mapping[str, Any]], y, objective: str,
+                    best: Optional[int]):
+    """Figure of a grid of three or more parameters: one bar per run."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(max(6, 0.3 * len(rows)), 4))
+    ax.bar(range(len(rows)), y, color=["r" if i == best else "C0" for i in range(len(rows))])
+    ax.set_xlabel("run (see results.md)")
+    ax.set_ylabel(objective)
+    return fig
+
+
+def _plot_monte_carlo(plan: SweepPlan, rows: Sequence[Mapping[str, Any]], y, objective: str):
+    """Figure of a Monte Carlo sweep: a histogram of the objective, and the objective
+    against each drawn parameter (one series per grid point)."""
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    names = plan.mc_names
+    fig, axes = plt.subplots(1, 1 + len(names), figsize=(4 * (1 + len(names)), 3.6),
+                             squeeze=False)
+    axes = axes[0]
+    finite = y[np.isfinite(y)]
+    axes[0].hist(finite, bins=max(5, min(40, int(math.sqrt(max(len(finite), 1))) * 2)))
+    axes[0].set_xlabel(objective)
+    axes[0].set_ylabel("runs")
+    axes[0].set_title(f"{len(finite)} of {len(rows)} runs")
+    groups = [tuple(run[n] for n in plan.grid_names) for run in plan.runs]
+    labels = list(dict.fromkeys(groups))
+    for ax, name in zip(axes[1:], names):
+        x = np.array([run[name] for run in plan.runs], dtype=float)
+        for g in labels:
+            sel = np.array([gg == g for gg in groups])
+            ax.plot(x[sel], y[sel], ".", alpha=0.7,
+                    label=_describe(dict(zip(plan.grid_names, g))) if plan.grid_names else None)
+        ax.set_xlabel(name)
+        ax.set_ylabel(objective)
+        ax.grid(True, alpha=0.3)
+    if plan.grid_names and len(labels) <= 10:
+        axes[-1].legend(fontsize=7)
+    return fig
+
+
 def write_plot(path: str, plan: SweepPlan, rows: Sequence[Mapping[str, Any]], objective: str,
                best: Optional[int]) -> str:
     """``sweep.png``: objective against the varied parameter(s) (grid), or a histogram and
@@ -831,66 +920,13 @@ def write_plot(path: str, plan: SweepPlan, rows: Sequence[Mapping[str, Any]], ob
     y = np.array([r.get(objective) if _finite(r.get(objective)) else np.nan for r in rows],
                  dtype=float)
     if plan.kind == "grid" and len(plan.grid_names) == 1:
-        name = plan.grid_names[0]
-        x = [run[name] for run in plan.runs]
-        fig, ax = plt.subplots(figsize=(6, 4))
-        numeric = all(_finite(v) for v in x)
-        xs = np.array(x, dtype=float) if numeric else np.arange(len(x))
-        ax.plot(xs, y, "o-")
-        if not numeric:
-            ax.set_xticks(xs, [str(v) for v in x])
-        elif min(xs) > 0 and max(xs) / min(xs) > 20:
-            ax.set_xscale("log")
-        if best is not None:
-            ax.plot([xs[best]], [y[best]], "r*", ms=14, label=f"best: {_fmt(x[best])}")
-            ax.legend()
-        ax.set_xlabel(name)
-        ax.set_ylabel(objective)
-        ax.grid(True, alpha=0.3)
+        fig = _plot_one_parameter(plan, y, objective, best)
     elif plan.kind == "grid" and len(plan.grid_names) == 2:
-        (n1, v1), (n2, v2) = [(n, list(dict.fromkeys(run[n] for run in plan.runs)))
-                              for n in plan.grid_names]
-        z = y.reshape(len(v1), len(v2))
-        fig, ax = plt.subplots(figsize=(1.6 + 1.1 * len(v2), 1.4 + 0.8 * len(v1)))
-        im = ax.imshow(z, origin="lower", aspect="auto", cmap="viridis")
-        ax.set_xticks(range(len(v2)), [_fmt(v) for v in v2])
-        ax.set_yticks(range(len(v1)), [_fmt(v) for v in v1])
-        ax.set_xlabel(n2)
-        ax.set_ylabel(n1)
-        for i in range(len(v1)):
-            for j in range(len(v2)):
-                k = i * len(v2) + j
-                ax.text(j, i, f"{z[i, j]:.3g}" + (" *" if k == best else ""), ha="center",
-                        va="center", color="w", fontsize=8)
-        fig.colorbar(im, ax=ax, label=objective)
+        fig = _plot_two_parameters(plan, y, objective, best)
     elif plan.kind == "grid":
-        fig, ax = plt.subplots(figsize=(max(6, 0.3 * len(rows)), 4))
-        ax.bar(range(len(rows)), y, color=["r" if i == best else "C0" for i in range(len(rows))])
-        ax.set_xlabel("run (see results.md)")
-        ax.set_ylabel(objective)
+        fig = _plot_grid_runs(rows, y, objective, best)
     else:
-        names = plan.mc_names
-        fig, axes = plt.subplots(1, 1 + len(names), figsize=(4 * (1 + len(names)), 3.6),
-                                 squeeze=False)
-        axes = axes[0]
-        finite = y[np.isfinite(y)]
-        axes[0].hist(finite, bins=max(5, min(40, int(math.sqrt(max(len(finite), 1))) * 2)))
-        axes[0].set_xlabel(objective)
-        axes[0].set_ylabel("runs")
-        axes[0].set_title(f"{len(finite)} of {len(rows)} runs")
-        groups = [tuple(run[n] for n in plan.grid_names) for run in plan.runs]
-        labels = list(dict.fromkeys(groups))
-        for ax, name in zip(axes[1:], names):
-            x = np.array([run[name] for run in plan.runs], dtype=float)
-            for g in labels:
-                sel = np.array([gg == g for gg in groups])
-                ax.plot(x[sel], y[sel], ".", alpha=0.7,
-                        label=_describe(dict(zip(plan.grid_names, g))) if plan.grid_names else None)
-            ax.set_xlabel(name)
-            ax.set_ylabel(objective)
-            ax.grid(True, alpha=0.3)
-        if plan.grid_names and len(labels) <= 10:
-            axes[-1].legend(fontsize=7)
+        fig = _plot_monte_carlo(plan, rows, y, objective)
     fig.suptitle(f"sweep: {plan.kind.replace('_', ' x ')}, {len(rows)} runs", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -984,7 +1020,8 @@ def run_sweep(plan: SweepPlan, output: Optional[str], *, objective: str = DEFAUL
                         scheduler or "local-processes")
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def build_parser() -> OneLineParser:
+    """The command line of ``python -m r2r_control.sweep``."""
     parser = OneLineParser(
         prog="sweep", description=__doc__.split("\n")[0],
         epilog="Exit status: 0 done, 1 some run raised an error, 2 bad arguments (one line "
@@ -1024,36 +1061,89 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--output", default=None,
                         help="results folder (default bags/sweep_<kind>_<UTC time>)")
     parser.add_argument("--no-plot", action="store_true", help="do not write sweep.png")
+    return parser
+
+
+def plan_from_args(args) -> Tuple[SweepPlan, Optional[SchedulerAddress], str]:
+    """The plan, the ``--scheduler`` address (or None) and the checked output folder of
+    parsed command-line ``args``.
+
+    Raises
+    ------
+    SweepError
+        Bad options, parameter sets or scheduler address.
+    OSError
+        The output folder cannot be written.
+    """
+    if args.objective not in METRICS:
+        raise SweepError(f"--objective {args.objective!r}: expected one of "
+                         f"{', '.join(METRICS)}")
+    where = parse_scheduler(args.scheduler) if args.scheduler else None
+    fixed = parse_set(args.set)
+    if args.duration is not None:
+        fixed["loop.duration"] = parse_value("loop.duration", repr(args.duration),
+                                             "--duration")
+    grid = parse_grid(args.grid)
+    vary = parse_vary(args.vary)
     try:
-        args = parser.parse_args(argv)
+        base = (P.load_parameter_files(args.params_file) if args.params_file
+                else P.validate(P.defaults()))
+    except P.ParameterError as exc:
+        raise SweepError(str(exc)) from None
+    plan = plan_sweep(base, grid, vary, args.monte_carlo, args.seed, fixed)
+    output = args.output or os.path.join(
+        "bags", f"sweep_{plan.kind}_{_dt.datetime.now(_dt.timezone.utc):%Y%m%dT%H%M%SZ}")
+    check_writable_output(output)
+    return plan, where, output
+
+
+def print_outcome(outcome: SweepOutcome, remote: bool) -> int:
+    """Print the summary of a finished sweep; the exit status (1 if a run raised)."""
+    plan, rows, objective = outcome.plan, outcome.rows, outcome.objective
+    errors = [i for i, r in enumerate(rows) if r.get("error")]
+    print(f"{len(rows)} runs in {outcome.wall_s:.1f} s "
+          f"({len(rows) / outcome.wall_s:.2f} runs/s" + ("" if remote else
+                                                           f" on {outcome.workers} worker(s)")
+          + ")")
+    if plan.samples and not plan.grid_names:
+        st = objective_stats(rows, objective)
+        if st["n"]:
+            print(f"{objective} over {st['n']} completed runs: mean {st['mean']:.6g}, "
+                  f"std {st['std']:.3g}, p5 {st['p5']:.6g}, median {st['median']:.6g}, "
+                  f"p95 {st['p95']:.6g}, worst {st['max']:.6g}")
+    if outcome.groups:
+        g = min((g for g in outcome.groups if _finite(g["mean"])), key=lambda g: g["mean"],
+                default=None)
+        if g is not None:
+            print(f"best gains (lowest mean {objective} over {plan.samples} samples): "
+                  f"{_describe(g['point'])}: mean {g['mean']:.6g}, worst {g['worst']:.6g}")
+    if outcome.best is not None:
+        b = outcome.best
+        print(f"best run {b}: {_describe(plan.runs[b])}: {objective} = "
+              f"{rows[b][objective]:.6g}"
+              + (f" (ended: {rows[b]['end_reason']})" if rows[b].get("end_reason") else ""))
+    else:
+        print(f"no run has a finite {objective}")
+    for i in errors[:5]:
+        print(f"run {i} ({_describe(plan.runs[i])}) failed: {rows[i]['error']}",
+              file=sys.stderr)
+    print("wrote " + ", ".join(outcome.files.values()))
+    return 1 if errors else 0
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """``python -m r2r_control.sweep``: plan, run and summarise a sweep; the exit status."""
+    try:
+        args = build_parser().parse_args(argv)
     except SystemExit as exc:       # --help (0) or a bad option (2, its line printed)
         return int(exc.code or 0)
 
     # Top-level guard: bad options and parameter sets (SweepError, a ValueError), a
     # scheduler that cannot be used (SweepError) and an output folder that cannot be
     # written (OSError) are one line on stderr and exit 2.
-    remote = False
     try:
-        if args.objective not in METRICS:
-            raise SweepError(f"--objective {args.objective!r}: expected one of "
-                             f"{', '.join(METRICS)}")
-        where = parse_scheduler(args.scheduler) if args.scheduler else None
+        plan, where, output = plan_from_args(args)
         remote = where is not None and not where.local
-        fixed = parse_set(args.set)
-        if args.duration is not None:
-            fixed["loop.duration"] = parse_value("loop.duration", repr(args.duration),
-                                                 "--duration")
-        grid = parse_grid(args.grid)
-        vary = parse_vary(args.vary)
-        try:
-            base = (P.load_parameter_files(args.params_file) if args.params_file
-                    else P.validate(P.defaults()))
-        except P.ParameterError as exc:
-            raise SweepError(str(exc)) from None
-        plan = plan_sweep(base, grid, vary, args.monte_carlo, args.seed, fixed)
-        output = args.output or os.path.join(
-            "bags", f"sweep_{plan.kind}_{_dt.datetime.now(_dt.timezone.utc):%Y%m%dT%H%M%SZ}")
-        check_writable_output(output)
         n = args.workers or default_workers()
         where_text = (f"on the Dask cluster at {where.address}" if remote else
                       f"on {n} worker(s) " + ("(dask LocalCluster)" if where
@@ -1068,36 +1158,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except (ValueError, OSError) as exc:
         print(f"sweep: error: {one_line(exc)}", file=sys.stderr)
         return 2
-    rows = outcome.rows
-    errors = [i for i, r in enumerate(rows) if r.get("error")]
-    print(f"{len(rows)} runs in {outcome.wall_s:.1f} s "
-          f"({len(rows) / outcome.wall_s:.2f} runs/s" + ("" if remote else
-                                                           f" on {outcome.workers} worker(s)")
-          + ")")
-    if plan.samples and not plan.grid_names:
-        st = objective_stats(rows, args.objective)
-        if st["n"]:
-            print(f"{args.objective} over {st['n']} completed runs: mean {st['mean']:.6g}, "
-                  f"std {st['std']:.3g}, p5 {st['p5']:.6g}, median {st['median']:.6g}, "
-                  f"p95 {st['p95']:.6g}, worst {st['max']:.6g}")
-    if outcome.groups:
-        g = min((g for g in outcome.groups if _finite(g["mean"])), key=lambda g: g["mean"],
-                default=None)
-        if g is not None:
-            print(f"best gains (lowest mean {args.objective} over {plan.samples} samples): "
-                  f"{_describe(g['point'])}: mean {g['mean']:.6g}, worst {g['worst']:.6g}")
-    if outcome.best is not None:
-        b = outcome.best
-        print(f"best run {b}: {_describe(plan.runs[b])}: {args.objective} = "
-              f"{rows[b][args.objective]:.6g}"
-              + (f" (ended: {rows[b]['end_reason']})" if rows[b].get("end_reason") else ""))
-    else:
-        print(f"no run has a finite {args.objective}")
-    for i in errors[:5]:
-        print(f"run {i} ({_describe(plan.runs[i])}) failed: {rows[i]['error']}",
-              file=sys.stderr)
-    print("wrote " + ", ".join(outcome.files.values()))
-    return 1 if errors else 0
+    return print_outcome(outcome, remote)
 
 
 if __name__ == "__main__":

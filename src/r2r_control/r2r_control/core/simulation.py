@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import os
 from dataclasses import dataclass, field
-from typing import Any, Dict, Mapping, Optional
+from typing import Any, Dict, Mapping, Optional, Tuple
 
 import numpy as np
 
@@ -126,34 +126,54 @@ def simulate(params: Optional[Mapping[str, Any]] = None, **overrides: Any) -> Si
     for key, value in overrides.items():
         flat[key.replace("__", ".")] = value
     flat = P.validate(flat)
-    p = RunParameters.from_flat(flat)
+    plant, observer, controller = _loop_parts(RunParameters.from_flat(flat))
+    rows, k, end_reason = _run_loop(plant, observer, controller, n_steps(flat))
+    meas, truth_in, est, ctrl = (r.array() for r in rows)
+    n = k + 1
+    result = SimulationResult(
+        params=dict(flat),
+        measurement={name: meas[:n, i].copy() for i, name in enumerate(MEASUREMENT_LABELS)},
+        truth=plant.truth_columns(truth_in[:n]),
+        estimate={name: est[:n, i].copy() for i, name in enumerate(ESTIMATE_LABELS)},
+        control={name: ctrl[:n, i].copy() for i, name in enumerate(ControlOutput._fields)},
+        end_reason=end_reason,
+    )
+    result.summary = summarize(result)
+    return result
 
+
+def _loop_parts(p: RunParameters) -> Tuple[Plant, Any, Any]:
+    """The plant, the observer and the controller of a run, sharing one nominal model:
+    they ask for the coefficients at the same radii within a sample, and the model keeps
+    the last ones."""
     plant = Plant(PlantConfig.from_params(p))
     observer = make_observer(p)
     controller = make_controller(p)
-    lim_u, lim_r = controller.torque_limits
-    # one nominal model for observer, controller and the plant's truth: they ask for the
-    # coefficients at the same radii within a sample, and the model keeps the last ones
     shared = plant.nominal_model
     for part in (observer, controller):
         model = getattr(part, "model", None)
         if model is not None and model.params == shared.params:
             part.model = shared
+    return plant, observer, controller
 
-    steps = n_steps(flat)
 
+def _run_loop(plant: Plant, observer: Any, controller: Any, steps: int
+              ) -> Tuple[Tuple["_Rows", ...], int, Optional[str]]:
+    """Samples 0..``steps`` (fewer if the run ends early): the rows of measurements, truth
+    inputs, estimates and controller outputs, the last sample index and the end reason.
+
+    Rows go to lists (an append costs a fraction of a numpy row write), turned into
+    arrays every _CHUNK rows so that a long run keeps numpy's memory footprint.  The
+    ground truth is computed after the loop, for all samples at once and bit for bit as
+    Plant.truth() (what the plant node publishes), from the state of each sample.
+    """
+    lim_u, lim_r = controller.torque_limits
     surfaces: Optional[Surfaces] = None
     end_reason = None
-    # rows go to lists (an append costs a fraction of a numpy row write), turned into
-    # arrays every _CHUNK rows so that a long run keeps numpy's memory footprint
-    # the ground truth is computed after the loop, for all samples at once and bit for
-    # bit as Plant.truth() (what the plant node publishes), from the state of each sample
-    meas_rows, truth_rows, est_rows, ctrl_rows = (_Rows(len(MEASUREMENT_LABELS)),
-                                                  _Rows(9), _Rows(3),
-                                                  _Rows(len(ControlOutput._fields)))
-    groups = (meas_rows, truth_rows, est_rows, ctrl_rows)
+    groups = (_Rows(len(MEASUREMENT_LABELS)), _Rows(9), _Rows(3),
+              _Rows(len(ControlOutput._fields)))
     add_meas, add_truth, add_est, add_ctrl = (g.rows.append for g in groups)
-    meas_list = meas_rows.rows
+    meas_list = groups[0].rows
     update, compute, step = observer.update, controller.compute, plant.step
     measure, truth_inputs = plant.measure, plant.truth_inputs
     k = 0
@@ -184,17 +204,4 @@ def simulate(params: Optional[Mapping[str, Any]] = None, **overrides: Any) -> Si
             add_ctrl(out)
             break
         m = measure()
-
-    meas, truth_in, est, ctrl = (r.array() for r in (meas_rows, truth_rows, est_rows, ctrl_rows))
-    rows = k + 1
-    truth = plant.truth_columns(truth_in[:rows])
-    result = SimulationResult(
-        params=dict(flat),
-        measurement={name: meas[:rows, i].copy() for i, name in enumerate(MEASUREMENT_LABELS)},
-        truth=truth,
-        estimate={name: est[:rows, i].copy() for i, name in enumerate(ESTIMATE_LABELS)},
-        control={name: ctrl[:rows, i].copy() for i, name in enumerate(ControlOutput._fields)},
-        end_reason=end_reason,
-    )
-    result.summary = summarize(result)
-    return result
+    return groups, k, end_reason

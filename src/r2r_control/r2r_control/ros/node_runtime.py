@@ -132,13 +132,13 @@ class ExitDeadline:
     #: stack to stderr (the node's log), so that a hang in native code says where it is
     _STACKS_AFTER = 1.0
     #: s after the deadline: ``_exit(status)`` from a POSIX timer's thread
-    _NATIVE_AFTER = 1.5
+    _NATIVE_AFTER = 2.0
     #: s the last words (run by the Python thread) may take before the native exit
     _LAST_WORDS_TIME = 5.0
     #: s after the deadline: SIGALRM (default action: the kernel ends the process, -14),
     #: the last resort if the native exit cannot run (no ``timer_create``, or its thread
     #: cannot be started)
-    _ALARM_AFTER = 2.5
+    _ALARM_AFTER = 3.0
 
     def __init__(self) -> None:
         self._cond = threading.Condition()
@@ -811,6 +811,21 @@ class _SliceWake:
             self._slice.set_result(None)
 
 
+def _apply_realtime_priority(node: Node) -> None:
+    """SCHED_FIFO at ``loop.realtime_priority`` less the node's offset, if asked (logged
+    either way)."""
+    priority = int(getattr(node, "params", {}).get("loop.realtime_priority", 0) or 0)
+    offset = getattr(node, "realtime_priority_offset", None)
+    if priority > 0 and offset is not None:
+        priority = max(1, priority - offset)
+        node.scheduling = set_realtime_priority(priority)
+        if node.scheduling.startswith("SCHED_FIFO"):
+            node.get_logger().info(f"loop.realtime_priority: {node.scheduling}")
+        else:
+            node.get_logger().warn(f"loop.realtime_priority = {priority} not applied: "
+                                   f"{node.scheduling}")
+
+
 def _teardown(node: Optional[Node], ex: Any, node_class: Callable[..., Node],
               status: int) -> None:
     """The end of :func:`run_node`: executor, node and context shut down under the exit
@@ -884,16 +899,7 @@ def run_node(node_class: Callable[..., Node], args: Optional[Sequence[str]] = No
     try:
         node = node_class(**dict(node_kwargs or {}))
         starting = False
-        priority = int(getattr(node, "params", {}).get("loop.realtime_priority", 0) or 0)
-        offset = getattr(node, "realtime_priority_offset", None)
-        if priority > 0 and offset is not None:
-            priority = max(1, priority - offset)
-            node.scheduling = set_realtime_priority(priority)
-            if node.scheduling.startswith("SCHED_FIFO"):
-                node.get_logger().info(f"loop.realtime_priority: {node.scheduling}")
-            else:
-                node.get_logger().warn(f"loop.realtime_priority = {priority} not applied: "
-                                       f"{node.scheduling}")
+        _apply_realtime_priority(node)
         ex = make_executor(executor)
         ex.add_node(node)
         fut = getattr(node, "shutdown_future", None)

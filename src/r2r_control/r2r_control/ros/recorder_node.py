@@ -135,59 +135,10 @@ class RecorderNode(StackNode):
         p = self.params
         self.path = p["recorder.bag_path"] or default_bag_path()
         self.writer: Optional[BagWriter] = None
-        try:
-            self.writer = BagWriter(self.path, storage=p["recorder.storage"], run_parameters=p,
-                                    description=f"r2r_control run, loop.mode={p['loop.mode']}",
-                                    flush_interval_s=p["recorder.flush_interval"])
-        except (OSError, BagError) as exc:
-            # e.g. the bag exists already: refuse before touching anything
-            raise ParameterError([f"recorder.bag_path = {self.path!r}: {exc}"]) from None
+        self.writer = self._open_bag(p)
         self.node_id = f"{self.get_fully_qualified_name()}#{os.getpid()}"
-        self.counts: Dict[str, int] = {t: 0 for t in topics.RECORDED_TOPICS}
-        self.duplicates = 0
-        self.repaired = 0
-        self.bad_messages = 0
-        self.period_ns = PlantConfig.from_flat(p).period_ns
-        steps = n_steps(p)
-        self._last_stamp_ns = steps * self.period_ns      # the run's last sample
-        self.coverage = {t: Coverage(self.period_ns, steps + 1) for t in topics.SIGNAL_TOPICS}
-        self.refused_stamps = 0          # signal samples stamped outside this run's samples
-        self.foreign_by_topic: Dict[str, int] = {}   # messages of another run (loop.run_id)
-        self._plant_instance: Optional[str] = None   # the plant whose status counts
-        self._plant_status: Optional[Dict[str, Any]] = None   # its latest status
-        self._yield_reason = ""          # another plant goes on here: see _yield_if_it_wins
-        self._dead_passes = 0            # watch passes in a row with a topic far behind
-        self.window = StampWindow(self.period_ns, steps, False, p["loop.stamp_window"])
-        # CRC-32 of each recorded sample: a second message for a sample with other bytes
-        # (a producer's re-sends are byte-identical) is another publisher's.  /r2r/command
-        # only in lockstep: in real time the stale ramp-down repeats the last stamp
-        lockstep = p["loop.mode"] == "lockstep"
-        self._crc = {t: array("I") for t in topics.SIGNAL_TOPICS    # grown as needed
-                     if t != topics.COMMAND or lockstep}
-        self.conflicts: Dict[str, int] = {t: 0 for t in self._crc}
-        self._latest_sample_ns = 0
-        self._last_signal_wall = time.monotonic()
-        self._meas_quiet = 0.0            # s of own running time without a measurement
-        self._last_tick: Optional[float] = None
-        self._since_repair = 0.0
-        self._requested: Dict[str, float] = {}    # topic -> wall time of the last request
-        self._asked: Dict[str, List[List[int]]] = {}   # topic -> ranges of that request
-        self._asked_total = 0
-        self._last_repair_wall = 0.0
-        self._statuses_seen: set = set()
-        self._lock = threading.RLock()
-        self._write_error: Optional[Exception] = None
-        self._progress = False          # a new signal sample since the last watch tick
-        self._repair_idle = 0.0         # s of own running time without progress (repair)
-        self._plant_heard = False       # a measurement or status came from the plant
-        self._repair_upto: Dict[str, int] = {}    # topic -> index bound of the next pass
-        self._done: Dict[str, Dict[str, Any]] = {}
-        self._end_status: Optional[Dict[str, Any]] = None
-        self._end_wall = 0.0
-        self._phase = "recording"   # -> repairing -> draining -> closed
-        self._silent: set = set()      # topics whose producer did not answer a repair
-        self._interrupted_wall: Optional[float] = None
-        self._incomplete_reason = ""
+        self._init_sample_bookkeeping(p)
+        self._init_watch_state()
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
 
         wait_for = [t.strip() for t in p["recorder.wait_for_topics"].split(",") if t.strip()]
@@ -212,6 +163,67 @@ class RecorderNode(StackNode):
         exit_deadline().last_words(self._close_at_deadline)
         self.get_logger().info(f"recording {len(topics.RECORDED_TOPICS)} topics to {self.path} "
                                f"({p['recorder.storage']})")
+
+    def _open_bag(self, p: Dict[str, Any]) -> BagWriter:
+        """The bag at ``self.path``; refused as a parameter error (e.g. it exists)."""
+        try:
+            return BagWriter(self.path, storage=p["recorder.storage"], run_parameters=p,
+                             description=f"r2r_control run, loop.mode={p['loop.mode']}",
+                             flush_interval_s=p["recorder.flush_interval"])
+        except (OSError, BagError) as exc:
+            # e.g. the bag exists already: refuse before touching anything
+            raise ParameterError([f"recorder.bag_path = {self.path!r}: {exc}"]) from None
+
+    def _init_sample_bookkeeping(self, p: Dict[str, Any]) -> None:
+        """Counters, the run's sample grid, coverage and CRCs of every signal topic."""
+        self.counts: Dict[str, int] = {t: 0 for t in topics.RECORDED_TOPICS}
+        self.duplicates = 0
+        self.repaired = 0
+        self.bad_messages = 0
+        self.period_ns = PlantConfig.from_flat(p).period_ns
+        steps = n_steps(p)
+        self._last_stamp_ns = steps * self.period_ns      # the run's last sample
+        self.coverage = {t: Coverage(self.period_ns, steps + 1) for t in topics.SIGNAL_TOPICS}
+        self.refused_stamps = 0          # signal samples stamped outside this run's samples
+        self.foreign_by_topic: Dict[str, int] = {}   # messages of another run (loop.run_id)
+        self._plant_instance: Optional[str] = None   # the plant whose status counts
+        self._plant_status: Optional[Dict[str, Any]] = None   # its latest status
+        self._yield_reason = ""          # another plant goes on here: see _yield_if_it_wins
+        self._dead_passes = 0            # watch passes in a row with a topic far behind
+        self.window = StampWindow(self.period_ns, steps, False, p["loop.stamp_window"])
+        # CRC-32 of each recorded sample: a second message for a sample with other bytes
+        # (a producer's re-sends are byte-identical) is another publisher's.  /r2r/command
+        # only in lockstep: in real time the stale ramp-down repeats the last stamp
+        lockstep = p["loop.mode"] == "lockstep"
+        self._crc = {t: array("I") for t in topics.SIGNAL_TOPICS    # grown as needed
+                     if t != topics.COMMAND or lockstep}
+        self.conflicts: Dict[str, int] = {t: 0 for t in self._crc}
+
+    def _init_watch_state(self) -> None:
+        """What the watch timer and the repairs keep between ticks."""
+        self._latest_sample_ns = 0
+        self._last_signal_wall = time.monotonic()
+        self._meas_quiet = 0.0            # s of own running time without a measurement
+        self._last_tick: Optional[float] = None
+        self._since_repair = 0.0
+        self._requested: Dict[str, float] = {}    # topic -> wall time of the last request
+        self._asked: Dict[str, List[List[int]]] = {}   # topic -> ranges of that request
+        self._asked_total = 0
+        self._last_repair_wall = 0.0
+        self._statuses_seen: set = set()
+        self._lock = threading.RLock()
+        self._write_error: Optional[Exception] = None
+        self._progress = False          # a new signal sample since the last watch tick
+        self._repair_idle = 0.0         # s of own running time without progress (repair)
+        self._plant_heard = False       # a measurement or status came from the plant
+        self._repair_upto: Dict[str, int] = {}    # topic -> index bound of the next pass
+        self._done: Dict[str, Dict[str, Any]] = {}
+        self._end_status: Optional[Dict[str, Any]] = None
+        self._end_wall = 0.0
+        self._phase = "recording"   # -> repairing -> draining -> closed
+        self._silent: set = set()      # topics whose producer did not answer a repair
+        self._interrupted_wall: Optional[float] = None
+        self._incomplete_reason = ""
 
     # -- subscriptions --------------------------------------------------------------------
     def _subscribe_all(self, wait_for: List[str]) -> list:
@@ -252,6 +264,13 @@ class RecorderNode(StackNode):
              "run_id": run_identity.RUN_ID})))
 
     def _callback(self, topic: str, msgtype: str, repair: bool = False):
+        """The subscription callback of ``topic``: check a message, write it, mark it.
+
+        Long on purpose: it is the recorder's per-message path (every message of every
+        topic, 1 kHz x 6 topics and more), one closure with the topic's facts bound once,
+        and "not yet in the bag -> write -> mark" must be one step under one lock; split
+        into calls it would cost a call per check per message and split that step.
+        """
         joint_state = msgtype == topics.JOINT_STATE
         signal_topic = joint_state and topic in topics.SIGNAL_TOPICS
         stamped = msgtype in (topics.JOINT_STATE, topics.CLOCK_TYPE)

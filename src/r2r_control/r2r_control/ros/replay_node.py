@@ -147,24 +147,27 @@ def _split_topics(items: Optional[Sequence[str]]) -> List[str]:
     return out
 
 
+def _check_replay_args(args: argparse.Namespace) -> None:
+    """Refuse bad numbers (the command line refuses these already; this is for other
+    callers)."""
+    if not (math.isfinite(args.rate) and args.rate >= 0.0):
+        raise ReplayError(f"--rate must be a finite factor >= 0, got {args.rate}")
+    for name in ("wait_timeout", "settle", "ack_timeout"):
+        value = getattr(args, name)
+        if not (math.isfinite(value) and value >= 0.0):
+            raise ReplayError(f"--{name.replace('_', '-')} must be a finite time >= 0 "
+                              f"s, got {value}")
+    if args.wait_subscribers < 0:
+        raise ReplayError("--wait-subscribers must be >= 0")
+    if args.depth < 1:
+        raise ReplayError("--depth must be >= 1")
+
+
 class Plan:
     """What to replay: the open reader, its connections, the QoS per topic, the clock."""
 
     def __init__(self, args: argparse.Namespace, log=print) -> None:
-        from rosbags.rosbag2 import Reader
-
-        # (the command line refuses these already; this is for other callers)
-        if not (math.isfinite(args.rate) and args.rate >= 0.0):
-            raise ReplayError(f"--rate must be a finite factor >= 0, got {args.rate}")
-        for name in ("wait_timeout", "settle", "ack_timeout"):
-            value = getattr(args, name)
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ReplayError(f"--{name.replace('_', '-')} must be a finite time >= 0 "
-                                  f"s, got {value}")
-        if args.wait_subscribers < 0:
-            raise ReplayError("--wait-subscribers must be >= 0")
-        if args.depth < 1:
-            raise ReplayError("--depth must be >= 1")
+        _check_replay_args(args)
         # bag_summary opens the bag the way every analysis tool does: a missing,
         # unfinished, truncated or foreign bag gives a BagError naming the bag.
         try:
@@ -174,6 +177,25 @@ class Plan:
         self.path = summary["path"]
         self.summary = summary
         available = summary["topics"]
+        selected = self._select_topics(args, available, log)
+        self.topics = selected
+        self.types = {t: available[t]["type"] for t in selected}
+        if self.synthesize_clock:
+            self.types[topics.CLOCK] = topics.CLOCK_TYPE
+        self._check_stack_layout(selected)
+        self.classes = {t: import_message(msgtype) for t, msgtype in self.types.items()}
+        self._open_reader(selected)
+        self.count = sum(available[t]["count"] for t in selected)
+        self.wait_topic = args.wait_topic or (
+            topics.MEASUREMENT if topics.MEASUREMENT in selected else
+            (selected[0] if selected else topics.CLOCK))
+        if self.wait_topic not in self.types:
+            raise ReplayError(f"--wait-topic {self.wait_topic} is not replayed (replayed: "
+                              f"{', '.join(self.types)})")
+
+    def _select_topics(self, args: argparse.Namespace, available: Dict[str, Any],
+                       log) -> List[str]:
+        """The topics to replay (sets ``synthesize_clock``: /clock made from the stamps)."""
         explicit = _split_topics(args.topics)
         if args.all:
             wanted = [t for t in available if t not in NOT_IN_ALL] + \
@@ -204,17 +226,16 @@ class Plan:
         if not selected and not self.synthesize_clock:
             raise ReplayError(f"bag {self.path}: nothing to replay (asked for "
                               f"{', '.join(wanted)}; the bag has: {', '.join(available)})")
-        self.topics = selected
-        self.types = {t: available[t]["type"] for t in selected}
-        if self.synthesize_clock:
-            self.types[topics.CLOCK] = topics.CLOCK_TYPE
+        return selected
+
+    def _check_stack_layout(self, selected: List[str]) -> None:
+        """One type per topic; the stack's topics with the stack's types and, for the
+        signals, its layout: another robot's joint names on /r2r/measurement would feed
+        foreign data to the stack's nodes."""
         for t, msgtype in self.types.items():
             if msgtype is None:
                 raise ReplayError(f"bag {self.path}: topic {t} has connections of several "
                                   "types")
-        # The stack's topics must have the stack's types and, for the signals, its
-        # layout: another robot's joint names on /r2r/measurement would feed foreign
-        # data to the stack's nodes.
         for t in selected:
             expected_type = bagio.EXPECTED_TYPES.get(t)
             if expected_type is not None and self.types[t] not in (None, expected_type):
@@ -233,7 +254,11 @@ class Plan:
                     f"bag {self.path}: {t} has names {list(found)}, expected "
                     f"{list(expected)} (the layout of the R2R stack): not replayed into the "
                     "stack's nodes")
-        self.classes = {t: import_message(msgtype) for t, msgtype in self.types.items()}
+
+    def _open_reader(self, selected: List[str]) -> None:
+        """The rosbags reader, the connections of ``selected`` and each topic's QoS."""
+        from rosbags.rosbag2 import Reader
+
         try:
             reader = Reader(self.path)
             reader.open()
@@ -250,13 +275,6 @@ class Plan:
             profiles = list(clock_conns[0].ext.offered_qos_profiles or []) if clock_conns \
                 else []
             self.qos_source[topics.CLOCK] = profiles[0] if profiles else None
-        self.count = sum(available[t]["count"] for t in selected)
-        self.wait_topic = args.wait_topic or (
-            topics.MEASUREMENT if topics.MEASUREMENT in selected else
-            (selected[0] if selected else topics.CLOCK))
-        if self.wait_topic not in self.types:
-            raise ReplayError(f"--wait-topic {self.wait_topic} is not replayed (replayed: "
-                              f"{', '.join(self.types)})")
 
     def close(self) -> None:
         try:
@@ -411,20 +429,44 @@ def replay(node, plan: Plan, args) -> Tuple[int, Dict[str, int], float]:
     if not _wait_for_subscribers(node, pubs[plan.wait_topic], plan, args):
         return 1, {}, 0.0
     counts = {t: 0 for t in pubs}
-    rate = args.rate
+    log.info(f"replaying {plan.count} messages of {', '.join(plan.topics)} from "
+             f"{plan.path} at rate {args.rate:g}"
+             + (" (as fast as possible)" if args.rate == 0 else "")
+             + ("; /clock from the sample stamps" if plan.synthesize_clock else ""))
+    t_start = time.monotonic()
+    held_back = _publish_messages(plan, pubs, counts, args.rate, t_start)
+    wall = time.monotonic() - t_start
+    if args.ack_timeout > 0 and not _wait_acked(pubs.values(), args.ack_timeout):
+        log.warn(f"not every reliable subscriber acknowledged the last messages within "
+                 f"{args.ack_timeout:g} s")
+    if held_back:
+        # The end-of-run status goes out only now, after everything else was
+        # acknowledged (or re-sent): nodes that end with the run (recorder, observer)
+        # then have every sample when they see it.
+        for data in held_back:
+            pubs[topics.STATUS].publish(data)
+            counts[topics.STATUS] += 1
+        if args.ack_timeout > 0:
+            _wait_acked([pubs[topics.STATUS]], args.ack_timeout)
+    span = (plan.summary.get("duration_s") or 0.0)
+    log.info(f"replayed {sum(counts.values())} messages in {wall:.3f} s wall "
+             f"(bag span {span:.3f} s): "
+             + ", ".join(f"{t} {n}" for t, n in counts.items()))
+    return 0, counts, wall
+
+
+def _publish_messages(plan: Plan, pubs: Dict[str, Any], counts: Dict[str, int],
+                      rate: float, t_start: float) -> List[bytes]:
+    """Publish every message of the bag at ``rate`` (0: as fast as possible), /clock from
+    the sample stamps if asked; returns the end-of-run statuses, held back."""
     clock_pub = pubs.get(topics.CLOCK) if plan.synthesize_clock else None
     last_clock: Optional[int] = None
     signal_topics = {t for t, ty in plan.types.items() if ty == topics.JOINT_STATE}
-    log.info(f"replaying {plan.count} messages of {', '.join(plan.topics)} from "
-             f"{plan.path} at rate {rate:g}"
-             + (" (as fast as possible)" if rate == 0 else "")
-             + ("; /clock from the sample stamps" if plan.synthesize_clock else ""))
 
     def publish(topic: str, data: bytes) -> None:
         pubs[topic].publish(data)
         counts[topic] += 1
 
-    t_start = time.monotonic()
     first_log: Optional[int] = None
     held_back: List[bytes] = []
     try:
@@ -458,23 +500,7 @@ def replay(node, plan: Plan, args) -> Tuple[int, Dict[str, int], float]:
             raise ReplayError(f"bag {plan.path}: reading messages failed after "
                               f"{sum(counts.values())} messages: {exc}") from None
         raise
-    wall = time.monotonic() - t_start
-    if args.ack_timeout > 0 and not _wait_acked(pubs.values(), args.ack_timeout):
-        log.warn(f"not every reliable subscriber acknowledged the last messages within "
-                 f"{args.ack_timeout:g} s")
-    if held_back:
-        # The end-of-run status goes out only now, after everything else was
-        # acknowledged (or re-sent): nodes that end with the run (recorder, observer)
-        # then have every sample when they see it.
-        for data in held_back:
-            publish(topics.STATUS, data)
-        if args.ack_timeout > 0:
-            _wait_acked([pubs[topics.STATUS]], args.ack_timeout)
-    span = (plan.summary.get("duration_s") or 0.0)
-    log.info(f"replayed {sum(counts.values())} messages in {wall:.3f} s wall "
-             f"(bag span {span:.3f} s): "
-             + ", ".join(f"{t} {n}" for t, n in counts.items()))
-    return 0, counts, wall
+    return held_back
 
 
 def main(args: Optional[Sequence[str]] = None) -> int:
