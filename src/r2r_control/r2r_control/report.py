@@ -398,7 +398,8 @@ def _completeness_cell(row: Dict[str, Any]) -> str:
     return "yes" + (f" (ended early: {row.get('end_reason')})" if row.get("ended_early") else "")
 
 
-def _fmt(value: Any) -> str:
+def _cell(value: Any) -> str:
+    """A metrics table cell: 4 significant digits, '-' for none, 'n/a' for nan/inf."""
     if value is None:
         return "-"
     if isinstance(value, bool):
@@ -414,16 +415,16 @@ def metrics_markdown(rows: Dict[str, Dict[str, Any]], transient: float) -> str:
     head = ["run"] + [h for _, h in MD_COLUMNS]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for label, row in rows.items():
-        lines.append("| " + " | ".join([label] + [_fmt(row.get(k)) for k, _ in MD_COLUMNS]) + " |")
+        lines.append("| " + " | ".join([label] + [_cell(row.get(k)) for k, _ in MD_COLUMNS]) + " |")
     lines += ["", "## Key parameters", ""]
     head = ["run"] + [h for _, h in MD_PARAMS] + ["bag", "complete"]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for label, row in rows.items():
         p = row.get("params", {})
-        lines.append("| " + " | ".join([label] + [_fmt(p.get(k)) for k, _ in MD_PARAMS]
+        lines.append("| " + " | ".join([label] + [_cell(p.get(k)) for k, _ in MD_PARAMS]
                                        + [str(row.get("bag", "")), _completeness_cell(row)])
                      + " |")
-    band = ", ".join(f"{label}: {_fmt(r.get('settling_band'))} N" for label, r in rows.items())
+    band = ", ".join(f"{label}: {_cell(r.get('settling_band'))} N" for label, r in rows.items())
     lines += ["", "## Definitions", "",
               "* Tracking errors use the true plant state (`/r2r/truth`): "
               "T - T_d and v_r - v_ref with v_r = omega_r r_r, over t >= "

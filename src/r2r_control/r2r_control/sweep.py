@@ -350,10 +350,11 @@ def plan_sweep(base: Mapping[str, Any], grid: Sequence[Tuple[str, List[Any]]] = 
 
 
 def _describe(run: Mapping[str, Any]) -> str:
-    return ", ".join(f"{k}={_fmt(v)}" for k, v in run.items()) or "base parameters"
+    return ", ".join(f"{k}={_value_text(v)}" for k, v in run.items()) or "base parameters"
 
 
-def _fmt(v: Any) -> str:
+def _value_text(v: Any) -> str:
+    """A parameter value as a run's label shows it (6 significant digits)."""
     if isinstance(v, float):
         return f"{v:.6g}"
     return str(v)
@@ -834,7 +835,7 @@ def _plot_one_parameter(plan: SweepPlan, y, objective: str, best: Optional[int])
     elif min(xs) > 0 and max(xs) / min(xs) > 20:
         ax.set_xscale("log")
     if best is not None:
-        ax.plot([xs[best]], [y[best]], "r*", ms=14, label=f"best: {_fmt(x[best])}")
+        ax.plot([xs[best]], [y[best]], "r*", ms=14, label=f"best: {_value_text(x[best])}")
         ax.legend()
     ax.set_xlabel(name)
     ax.set_ylabel(objective)
@@ -851,8 +852,8 @@ def _plot_two_parameters(plan: SweepPlan, y, objective: str, best: Optional[int]
     z = y.reshape(len(v1), len(v2))
     fig, ax = plt.subplots(figsize=(1.6 + 1.1 * len(v2), 1.4 + 0.8 * len(v1)))
     im = ax.imshow(z, origin="lower", aspect="auto", cmap="viridis")
-    ax.set_xticks(range(len(v2)), [_fmt(v) for v in v2])
-    ax.set_yticks(range(len(v1)), [_fmt(v) for v in v1])
+    ax.set_xticks(range(len(v2)), [_value_text(v) for v in v2])
+    ax.set_yticks(range(len(v1)), [_value_text(v) for v in v1])
     ax.set_xlabel(n2)
     ax.set_ylabel(n1)
     for i in range(len(v1)):

@@ -27,10 +27,27 @@ sample time the node has seen.
 
 from __future__ import annotations
 
-from r2r_control.core.values import INTERNAL_LABELS
-from r2r_control.core.observers import ESTIMATE_LABELS
-from r2r_control.core.plant import Truth
+from typing import NamedTuple
+
 from r2r_control.core.stamp_window import LABELS as STAMP_LABELS
+from r2r_control.core.values import ESTIMATE_LABELS, INTERNAL_LABELS, Truth
+
+
+class QosSpec(NamedTuple):
+    """A QoS profile of the stack as plain data (reliable, durability, keep-last depth):
+    :mod:`r2r_control.ros.node_runtime` makes the rclpy profiles of it and
+    :mod:`r2r_control.dataio.bagio` the offered profiles a bag records, so the two agree."""
+
+    reliable: bool
+    transient_local: bool
+    depth: int
+
+
+#: The publishers of the recorded signal topics: reliable, volatile, a deep history (a
+#: recorder that falls behind for a moment still gets every sample: ros.node_runtime).
+SIGNAL_PUBLISH_QOS = QosSpec(reliable=True, transient_local=False, depth=10000)
+#: Latched topics (``/r2r/run_parameters``, configuration): the last sample for late joiners.
+LATCHED_QOS = QosSpec(reliable=True, transient_local=True, depth=1)
 
 MEASUREMENT = "/r2r/measurement"
 COMMAND = "/r2r/command"

@@ -274,6 +274,15 @@ def exit_deadline() -> ExitDeadline:
 # ----------------------------------------------------------------------------------------
 
 
+def rclpy_qos(spec: topics.QosSpec) -> QoSProfile:
+    """The rclpy profile of a :class:`~r2r_control.dataio.topics.QosSpec`."""
+    return QoSProfile(
+        reliability=ReliabilityPolicy.RELIABLE if spec.reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=(DurabilityPolicy.TRANSIENT_LOCAL if spec.transient_local
+                    else DurabilityPolicy.VOLATILE),
+        history=HistoryPolicy.KEEP_LAST, depth=spec.depth)
+
+
 #: Control-loop topics (measurements, commands, estimates).  Reliable: in a lockstep loop
 #: a lost sample stalls the loop.  Volatile: a late joiner must not act on an old sample.
 #: KEEP_LAST 10: in lockstep at most one sample per topic is in flight, the extra depth
@@ -291,21 +300,11 @@ QOS_CONTROL = QoSProfile(
 #: sample from the writer's history instead of losing it (a reliable KEEP_LAST writer
 #: overwrites what a slow reader has not acknowledged).  10 000 samples = 10 s at 1 kHz,
 #: a few MB per topic.  Depth does not affect QoS compatibility.
-QOS_PUBLISH = QoSProfile(
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10000,
-)
+QOS_PUBLISH = rclpy_qos(topics.SIGNAL_PUBLISH_QOS)
 
 #: Latched topics (configuration, run status, final results): the last sample is delivered
 #: to subscribers that join later.  Subscribers must use it too (transient_local).
-QOS_LATCHED = QoSProfile(
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-)
+QOS_LATCHED = rclpy_qos(topics.LATCHED_QOS)
 
 
 def _alive_latched(lease_s: float) -> QoSProfile:

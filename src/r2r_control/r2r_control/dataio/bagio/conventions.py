@@ -74,19 +74,18 @@ CUSTOM_KEY_END_STATUS = "r2r.end_status"
 # RMW_DURATION_INFINITE (INT64_MAX ns) as rosbag2 writes it: {sec: 9223372036, nsec: 854775807}.
 _INFINITE = QosTime(9223372036, 854775807)
 
-QOS_CONTROL = Qos(
-    QosHistory.KEEP_LAST,
-    10000,
-    QosReliability.RELIABLE,
-    QosDurability.VOLATILE,
-    _INFINITE,
-    _INFINITE,
-    QosLiveliness.AUTOMATIC,
-    _INFINITE,
-    False,
-)
+
+def _bag_qos(spec: _topics.QosSpec) -> Qos:
+    """The rosbags profile of a :class:`~r2r_control.dataio.topics.QosSpec`."""
+    return Qos(QosHistory.KEEP_LAST, spec.depth,
+               QosReliability.RELIABLE if spec.reliable else QosReliability.BEST_EFFORT,
+               QosDurability.TRANSIENT_LOCAL if spec.transient_local else QosDurability.VOLATILE,
+               _INFINITE, _INFINITE, QosLiveliness.AUTOMATIC, _INFINITE, False)
+
+
+QOS_CONTROL = _bag_qos(_topics.SIGNAL_PUBLISH_QOS)
 """Offered QoS of the control topics: reliable, volatile, keep_last depth 10000 (the
-publishers' deep history, ``ros.node_runtime.QOS_PUBLISH``).
+publishers' deep history, ``topics.SIGNAL_PUBLISH_QOS``, as ``ros.node_runtime.QOS_PUBLISH``).
 
 In ``metadata.yaml`` (version 9, as Jazzy) it is written as a list of maps with
 string enums (``history: keep_last``, ``reliability: reliable``,
@@ -95,7 +94,7 @@ string enums (``history: keep_last``, ``reliability: reliable``,
 QoS discovered from DDS, which carries no history: ``history: unknown,
 depth: 0``; rosbag2 playback ignores history and depth anyway."""
 
-QOS_LATCHED = QOS_CONTROL._replace(depth=1, durability=QosDurability.TRANSIENT_LOCAL)
+QOS_LATCHED = _bag_qos(_topics.LATCHED_QOS)
 """Offered QoS of ``/r2r/run_parameters``: reliable, transient_local, keep_last 1
 (like ``/robot_description``), so that ``ros2 bag play`` republishes it latched."""
 
