@@ -1,7 +1,7 @@
 """Which sample stamps can belong to the running loop (issue 11; ``docs/stamp_window.md``).
 
 Every signal sample of a run is stamped ``k * period_ns`` with ``0 <= k <= n_steps``
-(:func:`r2r_control.core.plant.sample_time`), and the plant's sample clock moves on by
+(:func:`r2r_control.core.values.sample_time`), and the plant's sample clock moves on by
 one period per command in lockstep and never faster than the wall clock in real time
 (one step per timer tick; missed ticks are skipped, not caught up).  A node that takes
 whatever stamp comes can be stopped for good by one stray message stamped in the

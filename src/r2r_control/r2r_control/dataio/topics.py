@@ -2,7 +2,7 @@
 
 Every signal topic is a ``sensor_msgs/msg/JointState`` whose ``header.stamp`` is the
 sample time t_k = k / loop.rate_hz (integer nanoseconds, see
-``core.plant.sample_time``).  The same layout is written by the ROS nodes and by the
+``core.values.sample_time``).  The same layout is written by the ROS nodes and by the
 in-process simulation, so every analysis tool reads both kinds of bag.
 
 ``/r2r/measurement`` (plant -> observer, controller)

@@ -78,7 +78,9 @@ QOS_REALTIME_INPUT = QoSProfile(
 
 
 class ControllerNode(StackNode):
-    """ROS 2 wrapper of :class:`r2r_control.core.controllers.CascadedSMC`."""
+    """ROS 2 wrapper of the controller ``controller.type`` names
+    (:func:`r2r_control.core.controllers.make_controller`: the cascaded SMC or the PI
+    baseline)."""
 
     realtime_priority_offset = 0  # loop.realtime_priority itself (see run_node)
 

@@ -114,9 +114,10 @@ def _exit_now(status: int, why: str) -> None:
 class ExitDeadline:
     """A daemon thread that ends the process with ``os._exit`` when a deadline passes.
 
-    ``arm(seconds, status, why)`` sets (or brings forward) the deadline; the thread
-    needs no help from the main thread, so a teardown hung in native code (an executor
-    or DDS shutdown that never returns) still ends within the bound.  A signal arriving
+    ``arm(seconds, status, why)`` sets (or brings forward; ``replace``: moves) the
+    deadline; the thread needs no help from the main thread, so a teardown hung in native
+    code (an executor or DDS shutdown that never returns) still ends within the bound.
+    A signal arriving
     while the main thread is stuck (Python handlers would never run) reaches the thread
     through ``signal.set_wakeup_fd`` and arms the deadline too.
 
@@ -173,7 +174,8 @@ class ExitDeadline:
                 self._arm_native_steps()
 
     def disarm(self) -> None:
-        """No deadline any more (the node's teardown is done)."""
+        """No deadline any more (run_node does not disarm: after the teardown it arms a bound
+        for the interpreter's exit; for other users of the watchdog)."""
         with self._cond:
             self._deadline = None
             self._cond.notify()

@@ -1,7 +1,7 @@
 """Which samples of each signal topic a recorder holds (no ROS import).
 
 Every signal topic of the stack carries one message per sample k, stamped exactly
-``k * period_ns`` (``core.plant.sample_time``), so a bag is complete when, for every
+``k * period_ns`` (``core.values.sample_time``), so a bag is complete when, for every
 signal topic, each k of the run is either recorded or known never to have been
 published (a sample the plant dropped on purpose, a measurement the controller never
 received in real time).  :class:`Coverage` keeps that per topic in one byte per sample;

@@ -8,9 +8,11 @@ from ..values import ControlOutput, DisturbanceEstimate, Measurement
 
 
 class Controller(Protocol):
-    """What the controller node and ``simulate()`` need of a tension controller: the
-    commands of one sample.  Implemented by :class:`~.smc.CascadedSMC` (the paper's,
-    eqs. 24-40) and :class:`~.pi.PIController` (the industrial baseline);
+    """What ``simulate()`` needs of a tension controller, and the core of what the
+    controller node needs (it also sets ``gains``, the set points and the ``safety`` and
+    ``resume`` guards both implementations have): the commands of one sample.
+    Implemented by :class:`~.smc.CascadedSMC` (the paper's, eqs. 24-40) and
+    :class:`~.pi.PIController` (the industrial baseline);
     :func:`~r2r_control.core.controllers.make_controller` builds the one
     ``controller.type`` names."""
 
