@@ -101,7 +101,8 @@ QOS_LATCHED = _bag_qos(_topics.LATCHED_QOS)
 _STORAGE_PLUGINS = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 _STORAGE_SUFFIX = {"mcap": ".mcap", "sqlite3": ".db3"}
 _BLOCK = 8192  # messages decoded per block before they are copied into numpy buffers
-_SQLITE_FLUSH_BYTES = 2**20  # sqlite3: also commit after this many message bytes (like a 1 MiB MCAP chunk)
+#: sqlite3: also commit after this many message bytes (like a 1 MiB MCAP chunk)
+_SQLITE_FLUSH_BYTES = 2**20
 
 _TYPESTORE = None
 
@@ -127,7 +128,8 @@ def _split_stamp(stamp_ns: int, what: str = "stamp_ns") -> Tuple[int, int]:
     try:
         stamp_ns = int(stamp_ns)
     except (TypeError, ValueError):
-        raise TypeError(f"{what} must be an integer number of nanoseconds, got {stamp_ns!r}") from None
+        raise TypeError(f"{what} must be an integer number of nanoseconds, "
+                        f"got {stamp_ns!r}") from None
     sec, nsec = divmod(stamp_ns, 1_000_000_000)
     if not -(2**31) <= sec < 2**31:
         raise ValueError(f"{what}={stamp_ns} does not fit builtin_interfaces/Time (int32 seconds)")
@@ -197,7 +199,8 @@ def _normalize_parameters(params: Mapping[str, Any]) -> Dict[str, Any]:
         if not isinstance(key, str):
             raise TypeError(f"run parameter names must be strings, got {key!r}")
         if isinstance(value, (list, tuple, np.ndarray)):
-            out[key] = [scalar(key, v) for v in (value.tolist() if isinstance(value, np.ndarray) else value)]
+            items = value.tolist() if isinstance(value, np.ndarray) else value
+            out[key] = [scalar(key, v) for v in items]
         else:
             out[key] = scalar(key, value)
     return out

@@ -77,8 +77,10 @@ class TopicData:
         return int(self.stamp_ns.shape[0])
 
     def __repr__(self) -> str:
-        widths = "/".join(str(getattr(self, f).shape[1]) for f in ("position", "velocity", "effort"))
-        return f"TopicData({self.topic!r}, {self.msgtype}, {len(self)} msgs, names={self.names}, p/v/e widths {widths})"
+        widths = "/".join(str(getattr(self, f).shape[1])
+                          for f in ("position", "velocity", "effort"))
+        return (f"TopicData({self.topic!r}, {self.msgtype}, {len(self)} msgs, "
+                f"names={self.names}, p/v/e widths {widths})")
 
     def signal(self, label: str, field: str = "effort") -> np.ndarray:
         """One column as a 1-D array.
@@ -102,7 +104,8 @@ class TopicData:
         try:
             index = self.names.index(label)
         except ValueError:
-            raise KeyError(f"topic {self.topic} has no signal {label!r}; it has: {', '.join(self.names)}") from None
+            raise KeyError(f"topic {self.topic} has no signal {label!r}; it has: "
+                           f"{', '.join(self.names)}") from None
         values = getattr(self, field)
         if values.shape[1] == 0:
             raise ValueError(f"topic {self.topic} carries no {field} values")
@@ -113,7 +116,8 @@ class _ClockFormat:
     """Fixed layout of a little-endian CDR rosgraph_msgs/Clock."""
 
     size = 12
-    dtype = np.dtype({"names": ["sec", "nsec"], "formats": ["<i4", "<u4"], "offsets": [4, 8], "itemsize": 12})
+    dtype = np.dtype({"names": ["sec", "nsec"], "formats": ["<i4", "<u4"], "offsets": [4, 8],
+                      "itemsize": 12})
     columns: Tuple[Tuple[str, int, int], ...] = ()
 
     @staticmethod
@@ -173,20 +177,23 @@ class _Accumulator:
                 if width not in (0, n):
                     raise BagError(
                         self.path,
-                        f"topic {self.topic}: message 0 has {width} {field} values for {n} names {list(names)}",
+                        f"topic {self.topic}: message 0 has {width} {field} values for {n} "
+                        f"names {list(names)}",
                     )
             self._start(names, widths)
             return
         if names != self.names:
             raise BagError(
                 self.path,
-                f"topic {self.topic}: message {self._index()} has names {list(names)} but the first "
+                f"topic {self.topic}: message {self._index()} has names {list(names)} "
+                "but the first "
                 f"message had {list(self.names)}; read_bag needs one name set per topic",
             )
         if widths != self.widths:
             raise BagError(
                 self.path,
-                f"topic {self.topic}: message {self._index()} has {widths} position/velocity/effort "
+                f"topic {self.topic}: message {self._index()} has {widths} "
+                "position/velocity/effort "
                 f"values but the first message had {self.widths}",
             )
 
@@ -207,7 +214,8 @@ class _Accumulator:
         try:
             msg, _ = _deserialize_tolerant(raw, self.msgtype)
         except ValueError as exc:
-            raise BagError(self.path, f"topic {self.topic}: message {self._index()} {exc}") from None
+            raise BagError(self.path,
+                           f"topic {self.topic}: message {self._index()} {exc}") from None
         if self.msgtype == CLOCK:
             stamp, values = msg.clock, []
         else:
@@ -287,9 +295,11 @@ def _diagnose_no_metadata(path: Path) -> str:
             with Reader(f) as reader:
                 count = reader.message_count
             if count:
-                parts.append(f"{f.name} is complete ({count} messages) and can be read directly: read_bag({str(f)!r})")
+                parts.append(f"{f.name} is complete ({count} messages) and can be read "
+                             f"directly: read_bag({str(f)!r})")
             else:
-                parts.append(f"{f.name} can be opened but holds no message (nothing was written or committed)")
+                parts.append(f"{f.name} can be opened but holds no message (nothing was "
+                             "written or committed)")
         except Exception as exc:  # noqa: BLE001 - reported to the user
             reason = str(exc) or type(exc).__name__
             if f.suffix == ".mcap":
@@ -405,7 +415,8 @@ def _explain_open_error(p: Path, exc: BaseException) -> str:
 def _check_type(path: Path, topic: str, msgtype: str) -> None:
     expected = EXPECTED_TYPES.get(topic)
     if expected is not None and msgtype != expected:
-        raise BagError(path, f"topic {topic} has type {msgtype}, but the R2R stack publishes {expected} on it")
+        raise BagError(path, f"topic {topic} has type {msgtype}, but the R2R stack "
+                             f"publishes {expected} on it")
 
 
 def read_bag(path: PathLike, topics: Optional[Iterable[str]] = None) -> Dict[str, TopicData]:
@@ -449,7 +460,8 @@ def read_bag(path: PathLike, topics: Optional[Iterable[str]] = None) -> Dict[str
             selected = list(dict.fromkeys([topics] if isinstance(topics, str) else topics))
             for name in selected:
                 if name not in available:
-                    have = ", ".join(f"{t} ({i.msgtype})" for t, i in sorted(available.items())) or "no topics"
+                    have = ", ".join(f"{t} ({i.msgtype})"
+                                     for t, i in sorted(available.items())) or "no topics"
                     raise BagError(p, f"bag has no topic {name}; it has: {have}")
                 msgtype = available[name].msgtype
                 if msgtype is None:
@@ -463,7 +475,8 @@ def read_bag(path: PathLike, topics: Optional[Iterable[str]] = None) -> Dict[str
                         f"(it reads {JOINT_STATE} and {CLOCK}){hint}",
                     )
         accs = {
-            name: _Accumulator(p, name, available[name].msgtype, available[name].msgcount) for name in selected
+            name: _Accumulator(p, name, available[name].msgtype, available[name].msgcount)
+            for name in selected
         }
         conns = [c for name in selected for c in available[name].connections]
         if conns:
@@ -559,7 +572,8 @@ def read_run_parameters(path: PathLike) -> Dict[str, Any]:
     custom = _metadata_yaml(p).get("custom_data") or {}
     if CUSTOM_KEY_PARAMETERS in custom:
         return _load_parameters(p, custom[CUSTOM_KEY_PARAMETERS], "metadata custom_data")
-    raise BagError(p, f"bag holds no run parameters (no {TOPIC_RUN_PARAMETERS} message, no custom_data)")
+    raise BagError(p, f"bag holds no run parameters (no {TOPIC_RUN_PARAMETERS} message, "
+                      "no custom_data)")
 
 
 def _qos_dict(q: Qos) -> Dict[str, Any]:
@@ -601,7 +615,8 @@ def bag_summary(path: PathLike) -> Dict[str, Any]:
         reader.close()
     meta = _metadata_yaml(p)
     files = _storage_files(p) if p.is_dir() else [p]
-    storage = meta.get("storage_identifier") or {".mcap": "mcap", ".db3": "sqlite3"}.get(files[0].suffix, "")
+    storage = (meta.get("storage_identifier")
+               or {".mcap": "mcap", ".db3": "sqlite3"}.get(files[0].suffix, ""))
     custom = meta.get("custom_data") or {}
     try:
         params: Optional[Dict[str, Any]] = read_run_parameters(p)

@@ -140,7 +140,8 @@ def _sqlite_source(files: List[Path]) -> Iterator[Tuple[str, Any]]:
             defs = {}
             try:
                 for typ, enc, text in con.execute(
-                    "SELECT topic_type, encoding, encoded_message_definition FROM message_definitions"
+                    "SELECT topic_type, encoding, encoded_message_definition "
+                    "FROM message_definitions"
                 ):
                     defs[typ] = text
             except sqlite3.Error:
@@ -148,7 +149,8 @@ def _sqlite_source(files: List[Path]) -> Iterator[Tuple[str, Any]]:
             for tid, name, typ, qos_text in con.execute(
                 "SELECT id, name, type, offered_qos_profiles FROM topics ORDER BY id"
             ):
-                yield "connection", ((str(f), tid), name, typ, defs.get(typ), parse_qos(qos_text or ""))
+                yield "connection", ((str(f), tid), name, typ, defs.get(typ),
+                                     parse_qos(qos_text or ""))
             rows = con.execute("SELECT topic_id, timestamp, data FROM messages ORDER BY id")
             while True:
                 try:

@@ -110,7 +110,8 @@ class BagWriter:
         if compress and storage != "mcap":
             raise ValueError("compress=True needs the mcap storage (zstd chunk compression)")
         if os.path.lexists(path):
-            raise FileExistsError(errno.EEXIST, "bag path exists already, not overwriting", str(path))
+            raise FileExistsError(errno.EEXIST, "bag path exists already, not overwriting",
+                                  str(path))
         params = None if run_parameters is None else _normalize_parameters(run_parameters)
         if flush_interval_s is not None and not flush_interval_s > 0:
             raise ValueError(f"flush_interval_s must be > 0 or None, got {flush_interval_s!r}")
@@ -120,7 +121,8 @@ class BagWriter:
         self.flush_interval_s = flush_interval_s
         self._lock = threading.RLock()
         self._closed = False
-        self._writer = Writer(path, version=Writer.VERSION_LATEST, storage_plugin=_STORAGE_PLUGINS[storage])
+        self._writer = Writer(path, version=Writer.VERSION_LATEST,
+                              storage_plugin=_STORAGE_PLUGINS[storage])
         self._connections: Dict[str, Any] = {}
         self._codecs: Dict[Tuple[Any, ...], Optional[_JointStateCodec]] = {}
         self._raw_codecs: Dict[str, _JointStateCodec] = {}
@@ -220,17 +222,20 @@ class BagWriter:
             if topic in self._connections:
                 conn = self._connections[topic]
                 if conn.msgtype != msgtype or conn.ext.offered_qos_profiles != [qos]:
+                    was_latched = conn.ext.offered_qos_profiles == [QOS_LATCHED]
                     raise ValueError(
                         f"topic {topic} was added as {conn.msgtype} "
-                        f"({'latched' if conn.ext.offered_qos_profiles == [QOS_LATCHED] else 'not latched'})"
+                        f"({'latched' if was_latched else 'not latched'})"
                     )
                 return
             expected = EXPECTED_TYPES.get(topic)
             if expected is not None and msgtype != expected:
-                raise ValueError(f"topic {topic} carries {expected} in the R2R stack, not {msgtype}")
+                raise ValueError(f"topic {topic} carries {expected} in the R2R stack, "
+                                 f"not {msgtype}")
             ts = _typestore()
             if msgtype not in ts.types:
-                raise ValueError(f"message type {msgtype!r} is unknown to the rosbags Jazzy typestore")
+                raise ValueError(f"message type {msgtype!r} is unknown to the rosbags Jazzy "
+                                 "typestore")
             self._connections[topic] = self._writer.add_connection(
                 topic, msgtype, typestore=ts, offered_qos_profiles=[qos]
             )
@@ -295,13 +300,15 @@ class BagWriter:
             self._check_open()
             conn = self._connections.get(topic)
             if conn is None:
-                raise BagError(self.path, f"topic {topic} was not added; call add_topic({topic!r}, <msgtype>) first")
+                raise BagError(self.path, f"topic {topic} was not added; call "
+                                          f"add_topic({topic!r}, <msgtype>) first")
             cdr = bytes(cdr)
             try:
                 end = self._message_end(topic, conn.msgtype, cdr)
             except (ValueError, _Malformed) as exc:
                 raise BagError(
-                    self.path, f"write_raw: {len(cdr)} bytes on {topic} do not decode as {conn.msgtype}: {exc}"
+                    self.path, f"write_raw: {len(cdr)} bytes on {topic} do not decode as "
+                               f"{conn.msgtype}: {exc}"
                 ) from None
             keep = min(len(cdr), _align(end, 4))
             if keep < len(cdr):
