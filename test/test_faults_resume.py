@@ -139,8 +139,18 @@ def test_controller_sigstop_resume_is_safe(tmp_path, rep):
     # (the watcher's sample time lags a little: the largest jump near and after it)
     jumps = np.diff(tc)
     gaps = np.nonzero((jumps > 0.1) & (tc[1:] > stopped_at - 0.5))[0]
-    assert len(gaps), (stopped_at, continued_at)
-    i0 = gaps[np.argmax(jumps[gaps])] + 1
+    if len(gaps):
+        i0 = gaps[np.argmax(jumps[gaps])] + 1
+    else:
+        # the plant crawled through the stall as well (seen in a fresh-clone run: 0.05 s of
+        # sample time in the 3 s, its publishers held up by the stopped reader), so the
+        # command stamps have no gap: the controller's own resume after its stall, logged
+        # with the sample time it resumed at, marks where the resume begins
+        own = [float(at) for d, at in re.findall(
+            r"resuming after a ([0-9.]+) s stall of this node at t = ([0-9.e+-]+) s", clog)
+            if float(d) >= 0.8 * STALL]
+        assert own, (stopped_at, continued_at, clog[-3000:])
+        i0 = int(np.searchsorted(tc, own[0] - 1e-9))
     t_resume = tc[i0]
     # first commands: within one rate step of the applied torques, never saturated
     by_stamp = {s: k for k, s in enumerate(meas.stamp_ns)}
