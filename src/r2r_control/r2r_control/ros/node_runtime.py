@@ -173,14 +173,6 @@ class ExitDeadline:
                 self._cond.notify()
                 self._arm_native_steps()
 
-    def disarm(self) -> None:
-        """No deadline any more (run_node does not disarm: after the teardown it arms a bound
-        for the interpreter's exit; for other users of the watchdog)."""
-        with self._cond:
-            self._deadline = None
-            self._cond.notify()
-            self._arm_native_steps()
-
     def last_words(self, action: Callable[[], None]) -> None:
         """Run ``action`` (guarded, e.g. the recorder finalising its bag) just before the
         deadline ends the process."""

@@ -17,7 +17,7 @@ from typing import Any, Mapping, Union
 
 from ..parameter_groups import RunParameters, as_run_parameters
 from .pi import PIController, PIGains
-from .protocol import Controller
+from .protocol import Controller, wants_safety_supervisor
 from .smc import SATURATION, SIGN, CascadedSMC, SMCGains, saturation, sign
 
 __all__ = ["Controller", "CascadedSMC", "SMCGains", "PIController", "PIGains",
@@ -28,7 +28,7 @@ def make_controller(params: Union[RunParameters, Mapping[str, Any]]) -> Controll
     """The controller selected by ``controller.type``: the cascaded SMC or the PI baseline,
     from the parameter groups ``params`` or a flat parameter dict (as given; without a
     safety supervisor when it has no ``safety.*`` parameters)."""
-    safety = isinstance(params, RunParameters) or "safety.slack_tension" in params
+    safety = wants_safety_supervisor(params)
     p = as_run_parameters(params, check=False)
     kind = p.controller.type
     if kind == "pi":

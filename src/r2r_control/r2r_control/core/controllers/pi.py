@@ -37,7 +37,7 @@ from ..parameter_groups import RunParameters
 from ..safety import ResumeGuard, SafetyLimits, SafetySupervisor, supervise
 from ..signals import PiecewiseLinear
 from ..values import ControlOutput, DisturbanceEstimate, Measurement, sample_period
-from .protocol import Controller
+from .protocol import Controller, wants_safety_supervisor
 
 
 @dataclass
@@ -109,7 +109,7 @@ class PIController(Controller):
         """:meth:`from_params` of a flat parameter dict, as given; without a safety
         supervisor when the dict has no ``safety.*`` parameters."""
         p = RunParameters.from_flat(params, check=False)
-        return cls.from_params(p, "safety.slack_tension" in params)
+        return cls.from_params(p, wants_safety_supervisor(params))
 
     def compute(self, m: Measurement,
                 estimate: Optional[DisturbanceEstimate] = None) -> ControlOutput:

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Optional, Protocol, Tuple
+from typing import Any, Mapping, Optional, Protocol, Tuple
 
+from ..parameter_groups import RunParameters
 from ..values import ControlOutput, DisturbanceEstimate, Measurement
 
 
@@ -26,3 +27,10 @@ class Controller(Protocol):
                 estimate: Optional[DisturbanceEstimate] = None) -> ControlOutput:
         """Torque commands for measurement ``m`` and disturbance estimate ``estimate``
         (None: no compensation)."""
+
+
+def wants_safety_supervisor(params: Mapping[str, Any]) -> bool:
+    """Whether a controller built from ``params`` gets a safety supervisor: always from
+    typed groups; from a flat dict only when it has the ``safety.*`` parameters (a flat
+    dict of the controller's gains alone builds a bare controller, as before)."""
+    return isinstance(params, RunParameters) or "safety.slack_tension" in params
