@@ -29,6 +29,7 @@ scenario for 6 s, run id ``runA``):
 
 import json
 import os
+import signal
 import sys
 import time
 
@@ -49,6 +50,7 @@ from faults_stack import (HGDOB, NodeProcess, Watcher, assert_bag_equals_simulat
 
 DURATION = 6.0
 INJECT_AT = 1.2   # s of sample time
+STATUS_RESEND = 1.0   # s: a running plant re-sends its status once a second (PlantNode._beacon)
 
 
 # -- the rule, without a graph ----------------------------------------------------------------
@@ -171,14 +173,23 @@ def test_other_runs_traffic_leaves_the_run_bit_identical(tmp_path):
         w.wait_subscribers(cmd, 2)        # plant, recorder
         w.wait_subscribers(est, 2)        # controller, recorder
         w.wait_subscribers(internals, 1)  # the recorder (an HGDOB observer does not listen)
-        w.wait_subscribers(status, 5)     # observer, controller (2 each), recorder
+        w.wait_subscribers(status, 6)     # observer, controller (2 each: ros.status), plant,
+        #                                   recorder (a seventh while it repairs)
         assert now_ns() < (DURATION - 2.0) * 1e9, "the run is nearly over: lengthen DURATION"
         meas.publish(_framed(measurement(now_ns() + 600_000_000), "other"))  # on the grid
         est.publish(_framed(estimate(now_ns()), "other"))
         internals.publish(labeled_vector(now_ns(), list(INTERNAL_LABELS),
                                          [1.0] * len(INTERNAL_LABELS)))
-        status.publish(String(data=json.dumps({"state": "finished", "samples": 1,
-                                               "run_id": "other"})))
+        # the recorder falls behind (frozen here, loaded in a CI run) while the other run's
+        # status and then the plant's once-a-second re-send arrive: it must still get both
+        recorder = stack["recorder"]
+        recorder.signal(signal.SIGSTOP)
+        try:
+            status.publish(String(data=json.dumps({"state": "finished", "samples": 1,
+                                                   "run_id": "other"})))
+            time.sleep(STATUS_RESEND + 0.5)
+        finally:
+            recorder.signal(signal.SIGCONT)
         end = time.monotonic() + 1.0
         while time.monotonic() < end:     # the flood: current stamp, no run id
             cmd.publish(command(now_ns()))

@@ -66,7 +66,8 @@ except ImportError:  # pragma: no cover - older rclpy
     _EventsExecutor = None
 
 __all__ = [
-    "QOS_CONTROL", "QOS_PUBLISH", "QOS_LATCHED", "QOS_STATUS", "QOS_STATUS_WATCH", "StackNode",
+    "QOS_CONTROL", "QOS_PUBLISH", "QOS_LATCHED", "QOS_LATCHED_RECORD", "QOS_STATUS",
+    "QOS_STATUS_WATCH", "StackNode",
     "make_executor", "run_node",
     "make_joint_state", "stamp_to_ns", "ns_to_stamp", "labeled_vector", "read_labeled",
     "EVENTS_EXECUTOR_AVAILABLE",
@@ -301,11 +302,22 @@ QOS_PUBLISH = rclpy_qos(topics.SIGNAL_PUBLISH_QOS)
 QOS_LATCHED = rclpy_qos(topics.LATCHED_QOS)
 
 
-def _alive_latched(lease_s: float) -> QoSProfile:
+#: Reader history of the recorder's latched subscriptions.  A reader's KEEP_LAST depth holds
+#: the samples of all its writers together: at depth 1 a recorder that fell behind for a
+#: moment kept only the newest (a CI run lost another run's status, overwritten by the
+#: plant's once-a-second re-send before the recorder took it).  A late joiner still gets
+#: each writer's last sample; depth does not affect QoS compatibility.
+RECORD_LATCHED_DEPTH = 1000
+
+#: The recorder's subscriptions to the latched topics: QOS_LATCHED with a deep history.
+QOS_LATCHED_RECORD = rclpy_qos(topics.LATCHED_QOS._replace(depth=RECORD_LATCHED_DEPTH))
+
+
+def _alive_latched(lease_s: float, depth: int = 1) -> QoSProfile:
     """QOS_LATCHED with AUTOMATIC liveliness and a lease of ``lease_s`` seconds."""
     return QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                      history=HistoryPolicy.KEEP_LAST, depth=1,
+                      history=HistoryPolicy.KEEP_LAST, depth=depth,
                       liveliness=LivelinessPolicy.AUTOMATIC,
                       liveliness_lease_duration=Duration(seconds=lease_s))
 
@@ -317,8 +329,9 @@ def _alive_latched(lease_s: float) -> QoSProfile:
 QOS_STATUS = _alive_latched(1.0)
 
 #: The recorder's ``/r2r/status`` subscription: requests a 2 s lease (>= the offered
-#: 1 s, so it matches) and hence gets liveliness events.
-QOS_STATUS_WATCH = _alive_latched(2.0)
+#: 1 s, so it matches) and hence gets liveliness events; a deep history, as
+#: QOS_LATCHED_RECORD.
+QOS_STATUS_WATCH = _alive_latched(2.0, depth=RECORD_LATCHED_DEPTH)
 
 #: ``/r2r/recorder/status``: latched, one sample per recorder kept for late joiners.
 QOS_RECORDER_STATUS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,

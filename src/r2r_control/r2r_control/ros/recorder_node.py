@@ -81,7 +81,7 @@ from r2r_control.core.plant import PlantConfig
 from r2r_control.core.stamp_window import StampWindow, n_steps
 from r2r_control.ros import run_identity
 from r2r_control.ros.messages import bind_run
-from r2r_control.ros.node_runtime import (QOS_LATCHED, QOS_RECORDER_STATUS,
+from r2r_control.ros.node_runtime import (QOS_LATCHED_RECORD, QOS_RECORDER_STATUS,
                                           QOS_STATUS_WATCH, StackNode, exit_deadline,
                                           run_node)
 from r2r_control.ros.param_table import ParameterGuard, declare_table
@@ -240,7 +240,7 @@ class RecorderNode(StackNode):
                 qos = QOS_STATUS_WATCH
                 events = SubscriptionEventCallbacks(liveliness=self._on_plant_liveliness)
             elif latched:
-                qos = QOS_LATCHED
+                qos = QOS_LATCHED_RECORD
             else:
                 qos = QOS_RECORD
             if topic == topics.MEASUREMENT:

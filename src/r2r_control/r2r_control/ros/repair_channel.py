@@ -28,7 +28,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from r2r_control.dataio import topics
-from r2r_control.ros.node_runtime import QOS_LATCHED, QOS_REPAIR, QOS_REPAIR_CONTROL
+from r2r_control.ros.node_runtime import QOS_LATCHED_RECORD, QOS_REPAIR, QOS_REPAIR_CONTROL
 
 
 class RepairChannel:
@@ -63,8 +63,8 @@ class RepairChannel:
         self.node.create_subscription(String, topics.REPAIR_DONE, on_done,
                                       QOS_REPAIR_CONTROL)
         if on_status is not None:
-            self.node.create_subscription(String, topics.STATUS, on_status, QOS_LATCHED,
-                                          raw=True)
+            self.node.create_subscription(String, topics.STATUS, on_status,
+                                          QOS_LATCHED_RECORD, raw=True)
         self._pub = self.node.create_publisher(String, topics.REPAIR_REQUEST,
                                                QOS_REPAIR_CONTROL)
         self._created = time.monotonic()
