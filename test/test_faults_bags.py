@@ -16,6 +16,7 @@ One lockstep run of 30 s (30 001 samples, HGDOB) with four recorders:
 test_recorder_stall_loses_no_sample``.)
 """
 
+import json
 import os
 import signal
 import sys
@@ -107,7 +108,18 @@ def test_signal_closes_the_bag(run, name):
     # recorder fetched from the producers before it closed)
     assert m[0] == 0 and np.all(np.diff(m) > 0) and m[-1] % PERIOD_NS == 0
     gaps = int(m[-1] // PERIOD_NS + 1 - len(m))
-    assert gaps == 0, f"{name}: {gaps} samples missing inside the bag ({RECORDER_LOSS})"
+    log = run["stack"][name].log()
+    bound = "the bound of an interrupted recorder" in log
+    if gaps and bound:
+        # the repair was cut by the interrupted recorder's time bound (4 s, before ros2
+        # launch's SIGTERM): allowed, if the bag says exactly what it lacks
+        custom = summary["custom_data"]
+        assert custom["r2r.complete"] == "false", custom
+        assert json.loads(custom["r2r.missing"])[topics.MEASUREMENT] == gaps, custom
+        print(f"NOTE: {name}: the repair of {gaps} samples was cut by the recorder's bound")
+    else:
+        assert gaps == 0, (f"{name}: {gaps} samples missing inside the bag "
+                           f"({RECORDER_LOSS})\n{log[-3000:]}")
     assert 0.5 * run[f"{name}_at"] < len(m) <= N
     assert len(load_run(bag).t) == len(m)
     print(f"{name} at sample ~{run[f'{name}_at']}: bag closed with {len(m)} measurements, "

@@ -561,6 +561,13 @@ class RecorderNode(StackNode):
         self._progress = False
         if (self._interrupted_wall is not None
                 and now - self._interrupted_wall >= self._INTERRUPTED_MAX):
+            missing = self._missing_at_end()
+            if missing:     # (the bag says so too: r2r.complete false, r2r.missing)
+                self.get_logger().warn(
+                    f"interrupted {now - self._interrupted_wall:.1f} s ago, the bound of an "
+                    "interrupted recorder: closing the bag with "
+                    + summarize([(t, count(r)) for t, r in missing.items()])
+                    + " sample(s) still missing")
             self._finish(0)         # interrupted: never longer than this in all
             return
         if self._phase == "recording":
