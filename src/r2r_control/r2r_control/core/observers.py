@@ -223,9 +223,10 @@ class FuzzyObserver(Observer):
         return [np.array(w) for w in self._w]
 
     def _lambda(self, channel: int, s: float) -> list:
-        # plain floats: for n ~ 7 this is several times faster than numpy
+        # plain floats (for n ~ 7 several times faster than numpy), but numpy's exp: its
+        # last bit can differ from math.exp's, and the batch of core.batch uses it
         k = self._inv_width2[channel]
-        z = [math.exp(-(s - c) * (s - c) * k) for c in self._centre_list[channel]]
+        z = np.exp([-(s - c) * (s - c) * k for c in self._centre_list[channel]]).tolist()
         total = sum(z)
         if not total > 1e-300:  # far outside the universe: the outermost rule fires
             z = [0.0] * self.rules

@@ -133,7 +133,9 @@ class PIController(Controller):
         W_rd = v_ref / r_r
         dW_rd = dv_ref / r_r - v_ref * dr_r / (r_r * r_r)
         e_r = W_rd - w_r
-        ff_r = r_r * T + b_r * w_r + self._awr * r_r ** 3 * w_r * w_r
+        # r^3 as r r r: plain multiplications give the same bits for floats and numpy
+        # arrays (the batch of core.batch computes it so)
+        ff_r = r_r * T + b_r * w_r + self._awr * (r_r * r_r * r_r) * w_r * w_r
         M_r_raw = ff_r + J_r * (dW_rd + g.kp_speed * e_r + g.ki_speed * self._i_r)
         M_r = min(max(M_r_raw, -self._lim_r), self._lim_r)
         if resuming:
@@ -149,7 +151,7 @@ class PIController(Controller):
         # radius (acceleration feed-forward); the PI trim is slow
         dW_ud = dv_ref * ratio / r_u - v_u_eq * dr_u / (r_u * r_u)
         e_u = W_ud - w_u
-        ff_u = r_u * T - b_u * w_u + self._awr * r_u ** 3 * w_u * w_u
+        ff_u = r_u * T - b_u * w_u + self._awr * (r_u * r_u * r_u) * w_u * w_u
         M_u_raw = ff_u - J_u * (dW_ud + g.kp_speed * e_u + g.ki_speed * self._i_u)
         M_u = min(max(M_u_raw, -self._lim_u), self._lim_u)
         if resuming:
