@@ -68,16 +68,29 @@ def _typed(spec: ParamSpec, value: Any) -> Any:
     return value
 
 
+_PLANS: Dict[type, Tuple[Tuple[str, Any, Any], ...]] = {}
+
+
+def _plan(cls: type) -> Tuple[Tuple[str, Any, Any], ...]:
+    """(field name, subgroup class or None, ParamSpec or None) of every field of ``cls``,
+    computed once (``dataclasses.fields`` is slow, and a batch builds thousands)."""
+    plan = _PLANS.get(cls)
+    if plan is None:
+        plan = _PLANS[cls] = tuple(
+            (f.name, f.metadata.get("group"), SPECS.get(f.metadata.get("param")))
+            for f in dataclasses.fields(cls))
+    return plan
+
+
 def _build(cls: type, values: Mapping[str, Any], check: bool) -> Any:
     """Group ``cls`` (and its subgroups) from a complete flat dict; ``check`` false:
     without the range checks of ``__post_init__``."""
     kwargs = {}
-    for f in dataclasses.fields(cls):
-        if "group" in f.metadata:
-            kwargs[f.name] = _build(f.metadata["group"], values, check)
+    for name, sub, spec in _plan(cls):
+        if sub is not None:
+            kwargs[name] = _build(sub, values, check)
         else:
-            spec = SPECS[f.metadata["param"]]
-            kwargs[f.name] = _typed(spec, values[spec.name])
+            kwargs[name] = _typed(spec, values[spec.name])
     if check:
         return cls(**kwargs)
     group = object.__new__(cls)
