@@ -123,6 +123,8 @@ def test_runs_that_do_not_share_the_loop_shape_are_refused():
     ({"loop.rate_hz": 0.0}, "loop.rate_hz"),
     ({"controller.k_T2": "fast"}, "controller.k_T2"),
     ({"no.such.parameter": 1.0}, "no.such.parameter"),
+    ({"setpoint.tension.times": [0.0, 1.0], "setpoint.tension.values": [50.0]},
+     "setpoint.tension"),                                # a profile of inconsistent shape
 ])
 def test_a_bad_value_is_refused_naming_the_run_and_the_parameter(bad, name):
     runs = [{"loop.duration": 0.1}] * 3

@@ -34,6 +34,7 @@ class BatchHighGainObserver:
         self.alpha = [np.array([o._alpha[j] for o in observers]) for j in range(3)]
         self.beta = [np.array([o._beta[j] for o in observers]) for j in range(3)]
         self.euler = np.array([o.discretization == "euler" for o in observers])
+        self.any_euler = bool(self.euler.any())
         self._chi: Optional[list] = None
         self._prev = None
 
@@ -52,12 +53,13 @@ class BatchHighGainObserver:
         else:
             p, (F_T0, f_u0, g_u0, f_r0, g_r0) = self._prev
             F_T1, f_u1, g_u1, f_r1, g_r1 = terms
-            e = self.euler
-            rate = (np.where(e, F_T0, 0.5 * (F_T0 + F_T1)),
-                    np.where(e, f_u0 + g_u0 * m[6],
-                             0.5 * (f_u0 + f_u1) + 0.5 * (g_u0 + g_u1) * m[6]),
-                    np.where(e, f_r0 + g_r0 * m[7],
-                             0.5 * (f_r0 + f_r1) + 0.5 * (g_r0 + g_r1) * m[7]))
+            exact = (0.5 * (F_T0 + F_T1),
+                     0.5 * (f_u0 + f_u1) + 0.5 * (g_u0 + g_u1) * m[6],
+                     0.5 * (f_r0 + f_r1) + 0.5 * (g_r0 + g_r1) * m[7])
+            if self.any_euler:     # Euler evaluates the model at the start of the interval
+                euler = (F_T0, f_u0 + g_u0 * m[6], f_r0 + g_r0 * m[7])
+                exact = tuple(np.where(self.euler, a, b) for a, b in zip(euler, exact))
+            rate = exact
             a = self.alpha
             chi = [a[j] * self._chi[j] - (1.0 - a[j]) * (b[j] * p[j] + rate[j])
                    for j in range(3)]

@@ -114,10 +114,14 @@ class BatchPlant:
         with np.errstate(all="ignore"):
             new = self._integrate(self.state, m_u, m_r)
         act = self.active
-        self.state = [np.where(act, n, o) for n, o in zip(new, self.state)]
+        if act.all():
+            self.state, self.applied = new, (m_u, m_r)
+        else:               # the runs that ended keep their last state
+            self.state = [np.where(act, n, o) for n, o in zip(new, self.state)]
+            self.applied = (np.where(act, m_u, self.applied[0]),
+                            np.where(act, m_r, self.applied[1]))
         self.step_index += 1
         self.t = sample_time(self.step_index, self.period_ns)
-        self.applied = (np.where(act, m_u, self.applied[0]), np.where(act, m_r, self.applied[1]))
         self._check_break()
         return self._check_limits()
 
