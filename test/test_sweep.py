@@ -165,3 +165,37 @@ def test_missing_dask_gives_a_clear_message(tmp_path, capsys, monkeypatch):
     rc = S.main(GRID + ["--scheduler", "dask-local", "--output", str(tmp_path / "nodask")])
     err = capsys.readouterr().err
     assert rc == 2 and "needs Dask distributed" in err and "pip install" in err, err
+
+
+# -- vectorised batches (issue 15) ----------------------------------------------------------
+
+def test_batched_and_per_run_sweeps_give_the_same_rows(tmp_path):
+    args = MC + ["--seed", "3", "--grid", "observer.type=hgdob,fuzzy"]
+    rc1, out1 = _run(tmp_path, "batched", args, workers=2)
+    rc2, out2 = _run(tmp_path, "per_run", args + ["--per-run"], workers=2)
+    assert rc1 == rc2 == 0
+    batched, per_run = _rows(out1), _rows(out2)
+    assert len(batched) == len(per_run) == 12
+    for a, b in zip(batched, per_run):
+        for metric in S.METRICS:
+            x, y = float(a[metric]), float(b[metric])
+            assert x == pytest.approx(y, rel=1e-12, abs=1e-300), (metric, x, y)
+
+
+def test_chunks_group_runs_that_batch_together_and_feed_every_worker():
+    runs = [{"observer.type": kind, "controller.k_T2": float(i)}
+            for i, kind in enumerate(["hgdob", "fuzzy"] * 9)]
+    chunks = S.plan_chunks(runs, workers=2, largest=4)
+    assert sorted(i for c in chunks for i in c) == list(range(18))
+    for chunk in chunks:
+        assert len({runs[i]["observer.type"] for i in chunk}) == 1
+        assert len(chunk) <= 4
+    assert len(S.plan_chunks(runs[:4], workers=2)) == 4     # 2 groups x 2 workers
+
+
+def test_a_chunk_with_a_bad_run_loses_only_that_run():
+    rows = S.run_chunk([{"loop.duration": 0.7}, {"loop.duration": 0.7,
+                                                 "unwinder.core_inertia": -1.0}])
+    assert rows[0]["error"] is None and math.isfinite(rows[0]["tension_rms"])
+    assert "unwinder.core_inertia" in rows[1]["error"]
+    assert math.isnan(rows[1]["tension_rms"])

@@ -379,26 +379,88 @@ def run_one(params: Mapping[str, Any]) -> Dict[str, Any]:
     return row
 
 
+def _error_row(text: str) -> Dict[str, Any]:
+    row: Dict[str, Any] = {k: float("nan") for k in METRICS}
+    row["end_reason"] = row["error"] = text
+    row["wall_s"] = float("nan")
+    return row
+
+
+def run_chunk(param_sets: Sequence[Mapping[str, Any]]) -> List[Dict[str, Any]]:
+    """The metrics rows of runs that share :data:`~r2r_control.core.batch.BATCH_KEYS`, run
+    together as one :func:`~r2r_control.core.batch.simulate_batch` (what a worker does with
+    a chunk); the rows are :func:`run_one`'s, to round-off.  A chunk the batch refuses (a
+    bad value in one run) is run run by run, so that one bad run loses only its own row."""
+    from .core.batch import BatchError, simulate_batch
+
+    try:
+        result = simulate_batch([dict(p) for p in param_sets])
+    except BatchError:
+        return [run_one(p) for p in param_sets]
+    rows = []
+    for summary, error in zip(result.summaries, result.errors):
+        if error is not None:
+            row = _error_row(f"error: {error}")
+        else:
+            row = {k: summary.get(k) for k in METRICS}
+            row["end_reason"] = summary.get("end_reason")
+            row["error"] = None
+        row["wall_s"] = result.wall_s / len(param_sets)    # the chunk's time, shared
+        rows.append(row)
+    return rows
+
+
+def plan_chunks(param_sets: Sequence[Mapping[str, Any]], workers: int,
+                largest: Optional[int] = None) -> List[List[int]]:
+    """Run indices grouped by :func:`~r2r_control.core.batch.batch_key` and cut into
+    chunks: at most ``largest`` runs (:data:`BATCH_CHUNK`), and at least as many chunks
+    per group as there are ``workers``, so that every worker gets a share."""
+    from .core.batch import batch_key
+
+    largest = largest or BATCH_CHUNK
+    groups: Dict[Any, List[int]] = {}
+    for i, p in enumerate(param_sets):
+        groups.setdefault(batch_key({**P.defaults(), **p}), []).append(i)
+    chunks = []
+    for indices in groups.values():
+        size = max(1, min(largest, -(-len(indices) // max(1, workers))))
+        chunks += [indices[a:a + size] for a in range(0, len(indices), size)]
+    return chunks
+
+
+#: Most runs in one batch task (``--batch-size``): B = 1000 is where the vectorised step
+#: reaches most of its speed (README, batch simulation).
+BATCH_CHUNK = 1000
+
+
 def run_batch(param_sets: Sequence[Mapping[str, Any]], executor: cf.Executor,
-              progress=None) -> List[Dict[str, Any]]:
-    """Submit every parameter set to ``executor`` (any ``concurrent.futures.Executor``:
-    a local process pool or a Dask ``Client.get_executor()``) and return the rows in
-    submission order."""
-    futures = {executor.submit(run_one, dict(p)): i for i, p in enumerate(param_sets)}
+              progress=None, workers: int = 1, batched: bool = True,
+              chunk: Optional[int] = None) -> List[Dict[str, Any]]:
+    """Run every parameter set on ``executor`` (any ``concurrent.futures.Executor``: a
+    local process pool or a Dask ``Client.get_executor()``) and return the rows in
+    submission order: by default in vectorised chunks (:func:`plan_chunks`,
+    :func:`run_chunk`), with ``batched=False`` one task per run (:func:`run_one`)."""
+    if batched:
+        chunks = plan_chunks(param_sets, workers, chunk)
+        tasks = {executor.submit(run_chunk, [dict(param_sets[i]) for i in c]): c
+                 for c in chunks}
+    else:
+        tasks = {executor.submit(run_one, dict(p)): [i] for i, p in enumerate(param_sets)}
     rows: List[Optional[Dict[str, Any]]] = [None] * len(param_sets)
     done = 0
-    for fut in cf.as_completed(futures):
+    for fut in cf.as_completed(tasks):
+        indices = tasks[fut]
         try:
-            rows[futures[fut]] = fut.result()
-        except Exception as exc:  # noqa: BLE001 - the executor could not run run_one at
+            result = fut.result()
+            got = result if batched else [result]
+        except Exception as exc:  # noqa: BLE001 - the executor could not run the task at
             # all (a Dask worker without r2r_control: ModuleNotFoundError; a worker lost:
-            # KilledWorker / BrokenProcessPool): that run's row says so
-            row = {k: float("nan") for k in METRICS}
-            row["end_reason"] = row["error"] = (f"error: not run by the executor: "
-                                                f"{type(exc).__name__}: {one_line(exc)}")
-            row["wall_s"] = float("nan")
-            rows[futures[fut]] = row
-        done += 1
+            # KilledWorker / BrokenProcessPool): those runs' rows say so
+            got = [_error_row(f"error: not run by the executor: {type(exc).__name__}: "
+                              f"{one_line(exc)}") for _ in indices]
+        for i, row in zip(indices, got):
+            rows[i] = row
+        done += len(indices)
         if progress is not None:
             progress(done, len(param_sets))
     return rows  # type: ignore[return-value]
@@ -878,8 +940,9 @@ def _plot_grid_runs(rows: Sequence[Mapping[str, Any]], y, objective: str,
 
 
 def _plot_monte_carlo(plan: SweepPlan, rows: Sequence[Mapping[str, Any]], y, objective: str):
-    """Figure of a Monte Carlo sweep: a histogram of the objective, and the objective
-    against each drawn parameter (one series per grid point)."""
+    """Figure of a Monte Carlo sweep: the distribution of the objective (one histogram per
+    grid point, e.g. per controller; on a log axis when it spans more than 20 times), and
+    the objective against each drawn parameter (one series per grid point)."""
     import matplotlib.pyplot as plt
     import numpy as np
 
@@ -888,12 +951,22 @@ def _plot_monte_carlo(plan: SweepPlan, rows: Sequence[Mapping[str, Any]], y, obj
                              squeeze=False)
     axes = axes[0]
     finite = y[np.isfinite(y)]
-    axes[0].hist(finite, bins=max(5, min(40, int(math.sqrt(max(len(finite), 1))) * 2)))
+    groups = [tuple(run[n] for n in plan.grid_names) for run in plan.runs]
+    labels = list(dict.fromkeys(groups))
+    count = max(5, min(40, int(math.sqrt(max(len(finite) / len(labels), 1))) * 2))
+    wide = finite.size and finite.min() > 0 and finite.max() > 20 * finite.min()
+    bins = (np.geomspace(finite.min(), finite.max(), count + 1) if wide
+            else (count if finite.size else 5))
+    for g in labels:
+        sel = np.array([gg == g for gg in groups]) & np.isfinite(y)
+        axes[0].hist(y[sel], bins=bins, histtype="step" if len(labels) > 1 else "bar",
+                     label=_describe(dict(zip(plan.grid_names, g))) if plan.grid_names
+                     else None)
+    if wide:
+        axes[0].set_xscale("log")
     axes[0].set_xlabel(objective)
     axes[0].set_ylabel("runs")
     axes[0].set_title(f"{len(finite)} of {len(rows)} runs")
-    groups = [tuple(run[n] for n in plan.grid_names) for run in plan.runs]
-    labels = list(dict.fromkeys(groups))
     for ax, name in zip(axes[1:], names):
         x = np.array([run[name] for run in plan.runs], dtype=float)
         for g in labels:
@@ -902,9 +975,11 @@ def _plot_monte_carlo(plan: SweepPlan, rows: Sequence[Mapping[str, Any]], y, obj
                     label=_describe(dict(zip(plan.grid_names, g))) if plan.grid_names else None)
         ax.set_xlabel(name)
         ax.set_ylabel(objective)
+        if wide:
+            ax.set_yscale("log")
         ax.grid(True, alpha=0.3)
     if plan.grid_names and len(labels) <= 10:
-        axes[-1].legend(fontsize=7)
+        axes[0].legend(fontsize=7)
     return fig
 
 
@@ -951,7 +1026,8 @@ class SweepOutcome:
 def run_sweep(plan: SweepPlan, output: Optional[str], *, objective: str = DEFAULT_OBJECTIVE,
               workers: Optional[int] = None, scheduler: Optional[str] = None,
               sources: Sequence[str] = (), plot: bool = True, log=print,
-              scheduler_timeout: float = DEFAULT_SCHEDULER_TIMEOUT) -> SweepOutcome:
+              scheduler_timeout: float = DEFAULT_SCHEDULER_TIMEOUT, batched: bool = True,
+              batch_size: int = BATCH_CHUNK) -> SweepOutcome:
     """Run a planned sweep and (if ``output``) write its results files.
 
     Raises
@@ -970,13 +1046,16 @@ def run_sweep(plan: SweepPlan, output: Optional[str], *, objective: str = DEFAUL
     n = workers or default_workers()
     t0 = time.perf_counter()
     step = max(1, len(plan.runs) // 10)
+    logged = [0]
 
-    def progress(done, total):
-        if log and (done % step == 0 or done == total):
+    def progress(done, total):     # about every tenth of the runs (a chunk may hold more)
+        if log and (done - logged[0] >= step or done == total):
+            logged[0] = done
             log(f"  {done}/{total} runs done ({time.perf_counter() - t0:.1f} s)")
 
     with open_executor(n, scheduler, log=log, scheduler_timeout=scheduler_timeout) as ex:
-        rows = run_batch([plan.params(i) for i in range(len(plan.runs))], ex, progress)
+        rows = run_batch([plan.params(i) for i in range(len(plan.runs))], ex, progress,
+                         workers=n, batched=batched, chunk=batch_size)
     wall = time.perf_counter() - t0
     best = best_index(rows, objective)
     groups = group_by_grid(plan, rows, objective) if plan.grid_names and plan.samples else None
@@ -1062,6 +1141,14 @@ def build_parser() -> OneLineParser:
     parser.add_argument("--output", default=None,
                         help="results folder (default bags/sweep_<kind>_<UTC time>)")
     parser.add_argument("--no-plot", action="store_true", help="do not write sweep.png")
+    parser.add_argument("--batch-size", type=integer(1, "an integer N >= 1"),
+                        default=BATCH_CHUNK, metavar="N",
+                        help="runs advanced together in one vectorised batch per task "
+                             f"(default {BATCH_CHUNK}; fewer when needed to give every "
+                             "worker a share)")
+    parser.add_argument("--per-run", action="store_true",
+                        help="one scalar simulate() task per run instead of batches "
+                             "(the same results, to round-off; slower)")
     return parser
 
 
@@ -1155,7 +1242,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                             scheduler=where.address if where else None,
                             sources=args.params_file, plot=not args.no_plot,
                             log=lambda s: print(s, flush=True),
-                            scheduler_timeout=args.scheduler_timeout)
+                            scheduler_timeout=args.scheduler_timeout,
+                            batched=not args.per_run, batch_size=args.batch_size)
     except (ValueError, OSError) as exc:
         print(f"sweep: error: {one_line(exc)}", file=sys.stderr)
         return 2

@@ -18,6 +18,7 @@ import r2r_control
 from ..core.metrics import json_safe
 from . import __doc__ as PACKAGE_DOC
 from .config import MODES, SECTIONS
+from .batch_speed import bench_batch
 from .core_speed import bench_core
 from .scale import bench_scale
 from .stack_runs import StackBench
@@ -115,6 +116,7 @@ def _run_sections(doc: Dict[str, Any], sections: Sequence[str], cfg: Dict[str, A
     failed: List[str] = []
     runs = {
         "core": lambda: bench_core(cfg),
+        "batch": lambda: bench_batch(cfg),
         "transport": lambda: bench_transport(cfg, env, os.path.join(workdir, "logs")),
         "lockstep": lambda: bench_lockstep(stack, cfg, doc.get("transport"), doc.get("core")),
         "realtime": lambda: bench_realtime(stack, cfg),

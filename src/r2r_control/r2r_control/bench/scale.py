@@ -98,7 +98,7 @@ def _time_pool(sets: List[Dict[str, Any]], pool, serial_rows: List[Dict[str, Any
     cpu0 = [proc_cpu(pid) or 0.0 for pid in pids]
     m0 = machine_jiffies()
     t0 = time.perf_counter()
-    rows = S.run_batch(sets, pool)
+    rows = S.run_batch(sets, pool, batched=False)   # the pool scaling of single runs
     dt = time.perf_counter() - t0
     m1 = machine_jiffies()
     cpu1 = [proc_cpu(pid) or 0.0 for pid in pids]

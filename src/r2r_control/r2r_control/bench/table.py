@@ -42,6 +42,19 @@ def _core_rows(c: Dict[str, Any], add: Add) -> None:
         "truth: node per sample; truth_inputs + truth_columns: simulate()")
 
 
+def _batch_rows(b: Dict[str, Any], add: Add) -> None:
+    for obs, v in b["observers"].items():
+        for B, r in v["batch"].items():
+            add("batch", f"simulate_batch {obs}, B = {B}, run-steps/s",
+                _g(r["run_steps_per_s"], ".0f"),
+                f"scalar {_g(v['scalar_steps_per_s'], '.0f')} steps/s",
+                f"{_g(r['ratio_to_scalar'], '.1f')} x simulate()")
+    m = b["memory"]
+    add("batch", f"peak traced memory, B = {m['B']} (by run length, s)",
+        ", ".join(f"{d} s: {v / 1e6:.1f} MB" for d, v in m["peak_bytes"].items()),
+        "signals not kept")
+
+
 def _transport_rows(t: Dict[str, Any], add: Add) -> None:
     for key in ("events", "single", "events_clock10"):
         if key in t:
@@ -139,7 +152,7 @@ def _scale_rows(sc: Dict[str, Any], add: Add) -> None:
 
 
 #: The rows of each section that ran without an error, in the table's order.
-SECTION_ROWS = (("core", _core_rows), ("transport", _transport_rows),
+SECTION_ROWS = (("core", _core_rows), ("batch", _batch_rows), ("transport", _transport_rows),
                 ("lockstep", _lockstep_rows), ("realtime", _realtime_rows),
                 ("recording", _recording_rows), ("scale", _scale_rows))
 
