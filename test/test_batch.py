@@ -7,6 +7,7 @@ batch repeats the scalar arithmetic operation for operation).
 """
 import random
 import tracemalloc
+import zlib
 
 import numpy as np
 import pytest
@@ -19,7 +20,7 @@ from r2r_control.core.simulation import simulate
 REL = 1e-12
 GROUPS = ("measurement", "truth", "estimate", "control")
 COMBINATIONS = [("smc", "none"), ("smc", "hgdob"), ("smc", "fuzzy"), ("pi", "none"),
-                ("pi", "hgdob")]
+                ("pi", "hgdob"), ("pi", "fuzzy")]
 
 
 def _random_runs(controller, observer, seed, duration=0.8):
@@ -66,7 +67,7 @@ def _deviation(ref, got):
 
 @pytest.mark.parametrize("controller, observer", COMBINATIONS)
 def test_each_run_of_a_batch_equals_its_scalar_simulate(controller, observer):
-    runs = _random_runs(controller, observer, seed=hash((controller, observer)) % 1000)
+    runs = _random_runs(controller, observer, seed=zlib.crc32(f"{controller}/{observer}".encode()))
     batch = simulate_batch(runs, keep_signals=True)
     worst = []
     for i, run in enumerate(runs):
@@ -139,3 +140,61 @@ def test_a_timeout_the_resume_guard_could_act_on_is_refused():
         simulate_batch(runs)
     with pytest.raises(BatchError, match="at least one run"):
         simulate_batch([])
+
+
+def _assert_equal_runs(runs, batch):
+    for i, run in enumerate(runs):
+        ref = simulate(run)
+        assert batch.results[i].end_reason == ref.end_reason, i
+        dev, where = _deviation(ref, batch.results[i])
+        assert dev <= REL, (i, where, dev)
+
+
+@pytest.mark.parametrize("switching", ["sign", "saturation"])
+def test_a_batch_of_one_switching_and_one_profile_equals_simulate(switching):
+    """The shortcuts of a batch whose runs share the switching function and the set
+    points (evaluated once), with the HGDOB's Euler form and a batch of one."""
+    base = {"loop.duration": 0.6, "observer.type": "hgdob", "controller.switching": switching,
+            "observer.hgdob.discretization": "euler", "observer.hgdob.eps_tension": 0.005}
+    runs = [dict(base, **{"plant.mismatch.inertia_scale": 0.9 + 0.1 * i}) for i in range(3)]
+    _assert_equal_runs(runs, simulate_batch(runs, keep_signals=True))
+    _assert_equal_runs(runs[:1], simulate_batch(runs[:1], keep_signals=True))
+
+
+def test_noise_with_a_run_that_ends_at_its_first_step():
+    runs = [{"loop.duration": 0.3, "plant.noise.tension_std": 0.1, "plant.noise.seed": s}
+            for s in (1, 2)]
+    runs[0].update({"unwinder.initial_radius": 0.040001, "web.thickness": 5e-3})
+    batch = simulate_batch(runs, keep_signals=True)
+    assert batch.results[0].t.size == 2          # sample 0 and the state it ended in
+    _assert_equal_runs(runs, batch)
+
+
+def test_a_run_with_a_non_finite_torque_stops_alone(monkeypatch):
+    """Where simulate() raises FloatingPointError, that run stops with the same error and
+    keeps the samples before it; the others are unchanged."""
+    from r2r_control.core.batch.observers import BatchHighGainObserver
+    update = BatchHighGainObserver.update
+
+    def poisoned(self, m, surfaces):
+        d_T, d_u, d_r = update(self, m, surfaces)
+        if m[0][0] >= 0.1:
+            d_T = d_T.copy()
+            d_T[1] = np.nan
+        return d_T, d_u, d_r
+    monkeypatch.setattr(BatchHighGainObserver, "update", poisoned)
+    runs = [{"loop.duration": 0.3, "plant.mismatch.inertia_scale": s} for s in (1.0, 1.1, 1.2)]
+    batch = simulate_batch(runs, keep_signals=True)
+    assert batch.errors[1] == ("FloatingPointError: controller produced a non-finite torque "
+                               "at t = 0.1")
+    assert batch.summaries[1] is None and batch.errors[0] is batch.errors[2] is None
+    assert batch.results[1].t[-1] == pytest.approx(0.099)
+    _assert_equal_runs([runs[0], runs[2]], type(batch)(
+        batch.params, batch.summaries, batch.errors, [batch.results[0], batch.results[2]]))
+
+
+def test_a_run_that_cannot_be_built_is_named():
+    runs = [{"loop.duration": 0.1}, {"loop.duration": 0.1, "web.entry_tension": 30000.0,
+                                     "plant.mismatch.modulus_scale": 0.8}]
+    with pytest.raises(BatchError, match="run 1: ZeroDivisionError"):
+        simulate_batch(runs)

@@ -190,12 +190,18 @@ def test_chunks_group_runs_that_batch_together_and_feed_every_worker():
     for chunk in chunks:
         assert len({runs[i]["observer.type"] for i in chunk}) == 1
         assert len(chunk) <= 4
-    assert len(S.plan_chunks(runs[:4], workers=2)) == 4     # 2 groups x 2 workers
+    assert [len(c) for c in S.plan_chunks([{}] * 40, workers=2)] == [20, 20]
+    # no batch smaller than BATCH_MIN where the runs allow (the rest goes run by run)
+    assert [len(c) for c in S.plan_chunks([{}] * 20, workers=2)] == [S.BATCH_MIN, 4]
 
 
-def test_a_chunk_with_a_bad_run_loses_only_that_run():
-    rows = S.run_chunk([{"loop.duration": 0.7}, {"loop.duration": 0.7,
-                                                 "unwinder.core_inertia": -1.0}])
+@pytest.mark.parametrize("bad, why", [
+    ({"unwinder.core_inertia": -1.0}, "unwinder.core_inertia"),            # refused
+    ({"web.entry_tension": 30000.0, "plant.mismatch.modulus_scale": 0.8},   # cannot build
+     "ZeroDivisionError"),
+])
+def test_a_chunk_with_a_bad_run_loses_only_that_run(bad, why):
+    rows = S.run_chunk([{"loop.duration": 0.7}, dict({"loop.duration": 0.7}, **bad)])
     assert rows[0]["error"] is None and math.isfinite(rows[0]["tension_rms"])
-    assert "unwinder.core_inertia" in rows[1]["error"]
+    assert why in rows[1]["error"]
     assert math.isnan(rows[1]["tension_rms"])

@@ -391,12 +391,12 @@ def run_chunk(param_sets: Sequence[Mapping[str, Any]]) -> List[Dict[str, Any]]:
     together as one :func:`~r2r_control.core.batch.simulate_batch` (what a worker does with
     a chunk); the rows are :func:`run_one`'s, to round-off.  A chunk the batch refuses (a
     bad value in one run) is run run by run, so that one bad run loses only its own row."""
-    from .core.batch import BatchError, simulate_batch
+    from .core.batch import simulate_batch
 
     try:
         result = simulate_batch([dict(p) for p in param_sets])
-    except BatchError:
-        return [run_one(p) for p in param_sets]
+    except Exception:  # noqa: BLE001 - a run the batch refuses or cannot build: run by
+        return [run_one(p) for p in param_sets]     # run, so only that run's row fails
     rows = []
     for summary, error in zip(result.summaries, result.errors):
         if error is not None:
@@ -413,17 +413,19 @@ def run_chunk(param_sets: Sequence[Mapping[str, Any]]) -> List[Dict[str, Any]]:
 def plan_chunks(param_sets: Sequence[Mapping[str, Any]], workers: int,
                 largest: Optional[int] = None) -> List[List[int]]:
     """Run indices grouped by :func:`~r2r_control.core.batch.batch_key` and cut into
-    chunks: at most ``largest`` runs (:data:`BATCH_CHUNK`), and at least as many chunks
-    per group as there are ``workers``, so that every worker gets a share."""
+    chunks of at most ``largest`` runs (:data:`BATCH_CHUNK`), as many per group as there
+    are ``workers`` where that leaves at least :data:`BATCH_MIN` runs in each (a smaller
+    batch is slower than its runs one by one)."""
     from .core.batch import batch_key
 
-    largest = largest or BATCH_CHUNK
+    largest = max(1, largest or BATCH_CHUNK)
     groups: Dict[Any, List[int]] = {}
     for i, p in enumerate(param_sets):
         groups.setdefault(batch_key({**P.defaults(), **p}), []).append(i)
     chunks = []
     for indices in groups.values():
-        size = max(1, min(largest, -(-len(indices) // max(1, workers))))
+        share = -(-len(indices) // max(1, workers))
+        size = min(largest, max(share, BATCH_MIN))
         chunks += [indices[a:a + size] for a in range(0, len(indices), size)]
     return chunks
 
@@ -431,6 +433,10 @@ def plan_chunks(param_sets: Sequence[Mapping[str, Any]], workers: int,
 #: Most runs in one batch task (``--batch-size``): B = 1000 is where the vectorised step
 #: reaches most of its speed (README, batch simulation).
 BATCH_CHUNK = 1000
+#: Fewer runs than this go one by one (``run_one``): measured with 1 s HGDOB runs, a batch
+#: of 1 took 15 times as long as its run alone, of 10 0.7 times as fast, and batches broke
+#: even at about 15-20 runs.
+BATCH_MIN = 16
 
 
 def run_batch(param_sets: Sequence[Mapping[str, Any]], executor: cf.Executor,
@@ -440,19 +446,21 @@ def run_batch(param_sets: Sequence[Mapping[str, Any]], executor: cf.Executor,
     local process pool or a Dask ``Client.get_executor()``) and return the rows in
     submission order: by default in vectorised chunks (:func:`plan_chunks`,
     :func:`run_chunk`), with ``batched=False`` one task per run (:func:`run_one`)."""
-    if batched:
-        chunks = plan_chunks(param_sets, workers, chunk)
-        tasks = {executor.submit(run_chunk, [dict(param_sets[i]) for i in c]): c
-                 for c in chunks}
-    else:
-        tasks = {executor.submit(run_one, dict(p)): [i] for i, p in enumerate(param_sets)}
+    chunks = (plan_chunks(param_sets, workers, chunk) if batched
+              else [[i] for i in range(len(param_sets))])
+    tasks = {}
+    for c in chunks:
+        if len(c) >= BATCH_MIN:
+            tasks[executor.submit(run_chunk, [dict(param_sets[i]) for i in c])] = c
+        else:
+            tasks.update({executor.submit(run_one, dict(param_sets[i])): [i] for i in c})
     rows: List[Optional[Dict[str, Any]]] = [None] * len(param_sets)
     done = 0
     for fut in cf.as_completed(tasks):
         indices = tasks[fut]
         try:
             result = fut.result()
-            got = result if batched else [result]
+            got = result if isinstance(result, list) else [result]
         except Exception as exc:  # noqa: BLE001 - the executor could not run the task at
             # all (a Dask worker without r2r_control: ModuleNotFoundError; a worker lost:
             # KilledWorker / BrokenProcessPool): those runs' rows say so
@@ -722,7 +730,11 @@ def open_executor(workers: Optional[int] = None, scheduler: Optional[str] = None
             workers_info = client.scheduler_info().get("workers", {})
         if log:
             log(f"dask scheduler {where.address} with {len(workers_info)} worker(s)")
-        yield client.get_executor()
+        executor = client.get_executor()
+        # the cluster's slots, not this machine's cores: what batches are cut for
+        executor.r2r_slots = max(1, sum(int(w.get("nthreads", 1) or 1)
+                                        for w in workers_info.values()))
+        yield executor
 
 
 # ----------------------------------------------------------------------------------------
@@ -1048,14 +1060,15 @@ def run_sweep(plan: SweepPlan, output: Optional[str], *, objective: str = DEFAUL
     step = max(1, len(plan.runs) // 10)
     logged = [0]
 
-    def progress(done, total):     # about every tenth of the runs (a chunk may hold more)
+    def progress(done, total):     # at most about every tenth of the runs (once per chunk)
         if log and (done - logged[0] >= step or done == total):
             logged[0] = done
             log(f"  {done}/{total} runs done ({time.perf_counter() - t0:.1f} s)")
 
     with open_executor(n, scheduler, log=log, scheduler_timeout=scheduler_timeout) as ex:
         rows = run_batch([plan.params(i) for i in range(len(plan.runs))], ex, progress,
-                         workers=n, batched=batched, chunk=batch_size)
+                         workers=getattr(ex, "r2r_slots", n), batched=batched,
+                         chunk=batch_size)
     wall = time.perf_counter() - t0
     best = best_index(rows, objective)
     groups = group_by_grid(plan, rows, objective) if plan.grid_names and plan.samples else None

@@ -26,7 +26,7 @@ def _steps_per_s(runs: List[Dict[str, Any]]) -> float:
     t0 = time.perf_counter()
     result = simulate_batch(runs)
     dt = time.perf_counter() - t0
-    return sum(s["samples"] for s in result.summaries) / dt
+    return sum(s["samples"] for s in result.summaries if s is not None) / dt
 
 
 def _scalar_steps_per_s(flat: Dict[str, Any]) -> float:

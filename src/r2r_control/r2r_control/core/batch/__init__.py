@@ -6,15 +6,15 @@ Each run of a batch is its scalar :func:`~r2r_control.core.simulation.simulate` 
 the same order of data within a sample, the same arithmetic operation for operation
 (stacked per-run constants, :mod:`.stacked`), the same end (a run that reaches its core
 or a non-finite state stops there, with the scalar end reason, while the others go on).
-What may differ is the last bit of a library function numpy and ``math`` evaluate
-differently (``exp`` of the fuzzy membership functions); tested to 1e-12 relative on
-every recorded signal (``test/test_batch.py``).
+What could differ is the last bit of ``sin`` of the disturbances: the batch evaluates
+``np.sin``, the scalar plant ``math.sin`` (the same bits here; the fuzzy observer uses
+numpy's ``exp`` in both); tested to 1e-12 of each signal's scale (``test/test_batch.py``).
 
 The runs of one batch share what fixes the shape of the loop: ``loop.rate_hz``,
-``loop.duration``, ``plant.substeps``, ``controller.type``, ``observer.type`` and
-``observer.fuzzy.rules``; everything else (gains, switching, mismatch, disturbances, set
-points, noise seeds, limits) may differ per run.  :func:`batch_key` names the shared
-part, so callers (``sweep``) can group any list of runs into batches.
+``loop.duration``, ``plant.substeps``, ``controller.type``, ``observer.type`` and, for the
+fuzzy observer, ``observer.fuzzy.rules``; everything else (gains, switching, mismatch,
+disturbances, set points, noise seeds, limits) may differ per run.  :func:`batch_key`
+names the shared part, so callers (``sweep``) can group any list of runs into batches.
 
 Memory: the metrics of :func:`~r2r_control.core.metrics.summarize` are accumulated as the
 batch runs (:mod:`.summary`), a few arrays of shape (B,); the signals are kept only with
@@ -49,9 +49,18 @@ class BatchError(ValueError):
     """A batch that cannot be run: names the run index and the parameter."""
 
 
+def _shared(params: Mapping[str, Any]) -> Dict[str, Any]:
+    """What of :data:`BATCH_KEYS` a run must share with its batch (the rules count only
+    with the fuzzy observer)."""
+    keys = [k for k in BATCH_KEYS
+            if k != "observer.fuzzy.rules" or params.get("observer.type") == "fuzzy"]
+    return {k: params.get(k) for k in keys}
+
+
 def batch_key(params: Mapping[str, Any]) -> Tuple[Any, ...]:
-    """The values of :data:`BATCH_KEYS` of a run (runs with equal keys batch together)."""
-    return tuple(params.get(k) for k in BATCH_KEYS)
+    """The values of :data:`BATCH_KEYS` that a run must share with its batch (runs with
+    equal keys batch together)."""
+    return tuple(sorted(_shared(params).items()))
 
 
 @dataclass
@@ -93,27 +102,32 @@ def _validated(param_sets: Sequence[Mapping[str, Any]]) -> List[Dict[str, Any]]:
             flats.append(P.validate({**P.defaults(), **dict(params)}))
         except P.ParameterError as exc:
             raise BatchError(f"run {i}: {exc}") from None
-    first = flats[0]
+    first = _shared(flats[0])
     for i, flat in enumerate(flats[1:], start=1):
-        for name in BATCH_KEYS:
-            if flat[name] != first[name]:
-                raise BatchError(f"run {i}: {name} = {flat[name]!r} differs from run 0's "
-                                 f"{first[name]!r} (the runs of one batch share "
+        for name, value in _shared(flat).items():
+            if value != first.get(name, value) or name not in first:
+                raise BatchError(f"run {i}: {name} = {value!r} differs from run 0's "
+                                 f"{first.get(name)!r} (the runs of one batch share "
                                  f"{', '.join(BATCH_KEYS)}; group them with batch_key)")
-    period = sample_period(first["loop.rate_hz"])
+    period = sample_period(flats[0]["loop.rate_hz"])
     for i, flat in enumerate(flats):
-        if not flat["safety.measurement_timeout"] > 1.5 * period:
+        if not flat["safety.measurement_timeout"] > period * (1.0 + 1e-6):
             raise BatchError(
                 f"run {i}: safety.measurement_timeout = {flat['safety.measurement_timeout']!r}"
-                f" s is not above 1.5 sample periods ({1.5 * period:g} s): the resume guard "
-                "would act on consecutive samples, and a batch leaves it out")
+                f" s is not above one sample period ({period:g} s): the resume guard would "
+                "act on consecutive samples, and a batch leaves it out")
     return flats
 
 
 def _batch_parts(flats: Sequence[Dict[str, Any]]):
     """The batch plant, observer and controller, stacked from each run's scalar parts
     (``simulation._loop_parts``: one shared nominal model per run)."""
-    parts = [_loop_parts(RunParameters.from_flat(f, check=False)) for f in flats]
+    parts = []
+    for i, flat in enumerate(flats):
+        try:
+            parts.append(_loop_parts(RunParameters.from_flat(flat, check=False)))
+        except Exception as exc:    # e.g. a true E S equal to the entry tension
+            raise BatchError(f"run {i}: {type(exc).__name__}: {exc}") from exc
     plant = BatchPlant([p[0] for p in parts])
     nominal = plant.nominal_model
     observers = [p[1] for p in parts]

@@ -2,10 +2,10 @@
 each step one vectorised RK4 period over arrays of shape (B,).
 
 The arithmetic is the scalar plant's, operation for operation (``Plant._integrate`` for
-the step, ``Plant._truth_math`` itself for the ground truth, ``Plant.measure`` for the
-samples, including its ``random.Random`` noise stream per run), so each run equals its
-scalar twin.  A run that has ended (unwinder core, non-finite state) keeps its last state
-while the others go on.
+the step, with ``np.sin`` where it calls ``math.sin``; ``Plant._truth_math`` itself for
+the ground truth; ``Plant.measure`` for the samples, including its ``random.Random``
+noise stream per run), so each run equals its scalar twin.  A run that has ended
+(unwinder core, non-finite state) keeps its last state while the others go on.
 """
 
 from __future__ import annotations
@@ -143,8 +143,11 @@ class BatchPlant:
         z, w_u, w_r, th_u, th_r = self.state
         r_u = self.Ru0 - self.k_a * th_u
         core = r_u <= self.core_radius
-        with np.errstate(all="ignore"):
+        with np.errstate(all="ignore"):     # the sum first, each value where it fails
             finite = np.isfinite(z + w_u + w_r + th_u + th_r)
+            if not finite.all():
+                finite |= (np.isfinite(z) & np.isfinite(w_u) & np.isfinite(w_r)
+                           & np.isfinite(th_u) & np.isfinite(th_r))
         ended = self.active & (core | ~finite)
         for i in np.flatnonzero(ended):
             self.end_reasons[i] = self._end_text(i, float(r_u[i]), bool(core[i]))
