@@ -153,8 +153,10 @@ HAVE_DASK = importlib.util.find_spec("distributed") is not None
 @pytest.mark.skipif(not HAVE_DASK, reason="dask.distributed is not installed "
                                           "(pip install dask distributed)")
 def test_dask_local_cluster_gives_the_same_results(tmp_path):
-    rc1, out1 = _run(tmp_path, "local", GRID, workers=1)
-    rc2, out2 = _run(tmp_path, "dask", GRID + ["--scheduler", "dask-local"], workers=2)
+    # 32 runs: one batch of 32 on 1 local worker, two of 16 on the 2-worker cluster
+    args = GRID + ["--monte-carlo", "8", "--vary", "plant.mismatch.inertia_scale=0.8:1.2"]
+    rc1, out1 = _run(tmp_path, "local", args, workers=1)
+    rc2, out2 = _run(tmp_path, "dask", args + ["--scheduler", "dask-local"], workers=2)
     assert rc1 == rc2 == 0
     assert (out1 / "results.csv").read_text() == (out2 / "results.csv").read_text()
     assert json.loads((out2 / "results.json").read_text())["scheduler"] == "dask-local"
@@ -170,12 +172,15 @@ def test_missing_dask_gives_a_clear_message(tmp_path, capsys, monkeypatch):
 # -- vectorised batches (issue 15) ----------------------------------------------------------
 
 def test_batched_and_per_run_sweeps_give_the_same_rows(tmp_path):
-    args = MC + ["--seed", "3", "--grid", "observer.type=hgdob,fuzzy"]
+    # 2 groups of 20 on 2 workers: a batch of 16 and 4 runs alone in each (BATCH_MIN)
+    args = ["--monte-carlo", "20", "--vary", "plant.mismatch.inertia_scale=0.8:1.2",
+            "--seed", "3", "--grid", "observer.type=hgdob,fuzzy"]
+    assert [len(c) for c in S.plan_chunks([{}] * 20, workers=2)] == [16, 4]
     rc1, out1 = _run(tmp_path, "batched", args, workers=2)
     rc2, out2 = _run(tmp_path, "per_run", args + ["--per-run"], workers=2)
     assert rc1 == rc2 == 0
     batched, per_run = _rows(out1), _rows(out2)
-    assert len(batched) == len(per_run) == 12
+    assert len(batched) == len(per_run) == 40
     for a, b in zip(batched, per_run):
         for metric in S.METRICS:
             x, y = float(a[metric]), float(b[metric])
