@@ -265,7 +265,7 @@ def test_message_loss_realtime(tmp_path):
         stack.stop()
     # the recorder fetches what DDS did not deliver: a loss is a failure, not bad luck
     loss = recorder_loss(stack["recorder"])
-    assert not loss, f"{RECORDER_LOSS}: {loss}"
+    assert not loss, f"{RECORDER_LOSS}: {loss}\n{stack.logs()}"
     assert codes == {"plant": 0, "observer": 0, "controller": 0, "recorder": 0}, stack.logs()
     status = _final_status(bag)
     data = read_bag(bag, [topics.MEASUREMENT, topics.TRUTH, topics.DIAGNOSTICS["plant"]])
@@ -325,7 +325,7 @@ def test_web_break_safe_action(tmp_path, scenario, overrides, why):
         stack.stop()
     # the recorder fetches what DDS did not deliver: a loss is a failure, not bad luck
     loss = recorder_loss(stack["recorder"])
-    assert not loss, f"{RECORDER_LOSS}: {loss}"
+    assert not loss, f"{RECORDER_LOSS}: {loss}\n{stack.logs()}"
     assert codes == {"plant": 0, "observer": 0, "controller": 0, "recorder": 0}, stack.logs()
     n = int(round(overrides["loop.duration"] / PERIOD)) + 1
     status = _final_status(bag)
