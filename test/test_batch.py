@@ -193,8 +193,15 @@ def test_a_run_with_a_non_finite_torque_stops_alone(monkeypatch):
         batch.params, batch.summaries, batch.errors, [batch.results[0], batch.results[2]]))
 
 
-def test_a_run_that_cannot_be_built_is_named():
-    runs = [{"loop.duration": 0.1}, {"loop.duration": 0.1, "web.entry_tension": 30000.0,
-                                     "plant.mismatch.modulus_scale": 0.8}]
+def test_a_run_that_cannot_be_built_is_named(monkeypatch):
+    import r2r_control.core.batch as batch_module
+    build = batch_module._loop_parts
+
+    def failing(p):
+        if p.plant.mismatch.inertia_scale == 1.1:
+            raise ZeroDivisionError("float division by zero")
+        return build(p)
+    monkeypatch.setattr(batch_module, "_loop_parts", failing)
+    runs = [{"loop.duration": 0.1}, {"loop.duration": 0.1, "plant.mismatch.inertia_scale": 1.1}]
     with pytest.raises(BatchError, match="run 1: ZeroDivisionError"):
         simulate_batch(runs)

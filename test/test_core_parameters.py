@@ -221,6 +221,11 @@ def test_entry_tension_must_be_below_stiffness():
     assert any("web.entry_tension" in e and "37500" in e for e in err.errors)
     flat["web.entry_tension"] = 37499.0
     P.validate(flat)
+    flat["plant.mismatch.modulus_scale"] = 0.8     # the true web: E S = 30000 N
+    err = errors_of(flat)
+    assert any("true web's E S = 30000 N" in e for e in err.errors), err.errors
+    flat["web.entry_tension"] = 29999.0
+    P.validate(flat)
 
 
 def test_hgdob_eps_checks():

@@ -201,12 +201,24 @@ def test_chunks_group_runs_that_batch_together_and_feed_every_worker():
 
 
 @pytest.mark.parametrize("bad, why", [
-    ({"unwinder.core_inertia": -1.0}, "unwinder.core_inertia"),            # refused
-    ({"web.entry_tension": 30000.0, "plant.mismatch.modulus_scale": 0.8},   # cannot build
-     "ZeroDivisionError"),
+    ({"unwinder.core_inertia": -1.0}, "unwinder.core_inertia"),
+    ({"web.entry_tension": 30000.0, "plant.mismatch.modulus_scale": 0.8}, "true web's E S"),
 ])
 def test_a_chunk_with_a_bad_run_loses_only_that_run(bad, why):
     rows = S.run_chunk([{"loop.duration": 0.7}, dict({"loop.duration": 0.7}, **bad)])
     assert rows[0]["error"] is None and math.isfinite(rows[0]["tension_rms"])
     assert why in rows[1]["error"]
     assert math.isnan(rows[1]["tension_rms"])
+
+
+def test_a_chunk_the_batch_cannot_run_goes_run_by_run(monkeypatch):
+    import r2r_control.core.batch as batch_module
+
+    def broken(param_sets, keep_signals=False):
+        raise RuntimeError("not today")
+    monkeypatch.setattr(batch_module, "simulate_batch", broken)
+    runs = [{"loop.duration": 0.7, "controller.k_T2": k} for k in (80.0, 120.0)]
+    rows = S.run_chunk(runs)
+    for row, run in zip(rows, runs):
+        assert row["error"] is None
+        assert row["tension_rms"] == S.run_one(run)["tension_rms"]

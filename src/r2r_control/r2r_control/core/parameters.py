@@ -815,6 +815,13 @@ def cross_check(params: Mapping[str, Any]) -> List[str]:
         if params["web.entry_tension"] >= es:
             errors.append(f"web.entry_tension = {params['web.entry_tension']:g} N must be below "
                           f"E S = {es:g} N")
+        elif have("plant.mismatch.modulus_scale"):    # the true web too (eq. 1's E S - T_in)
+            true_es = es * params["plant.mismatch.modulus_scale"]
+            if params["web.entry_tension"] >= true_es:
+                errors.append(f"web.entry_tension = {params['web.entry_tension']:g} N must be "
+                              f"below the true web's E S = {true_es:g} N "
+                              "(plant.mismatch.modulus_scale = "
+                              f"{params['plant.mismatch.modulus_scale']:g})")
     errors += discrete_stability(params)
     return errors
 
