@@ -367,19 +367,23 @@ def run_one(params: Mapping[str, Any]) -> Dict[str, Any]:
 
     t0 = time.perf_counter()
     try:
-        summary = simulate(dict(params)).summary
-        row = {k: summary.get(k) for k in METRICS}
-        row["end_reason"] = summary.get("end_reason")
-        row["error"] = None
+        row = _metrics_row(simulate(dict(params)).summary)
     except Exception as exc:  # noqa: BLE001 - one bad run must not lose the batch
-        row = {k: float("nan") for k in METRICS}
-        row["end_reason"] = f"error: {type(exc).__name__}: {exc}"
-        row["error"] = row["end_reason"]
+        row = _error_row(f"error: {type(exc).__name__}: {exc}")
     row["wall_s"] = time.perf_counter() - t0
     return row
 
 
+def _metrics_row(summary: Mapping[str, Any]) -> Dict[str, Any]:
+    """The row of a run that completed: its METRICS, end reason, no error."""
+    row = {k: summary.get(k) for k in METRICS}
+    row["end_reason"] = summary.get("end_reason")
+    row["error"] = None
+    return row
+
+
 def _error_row(text: str) -> Dict[str, Any]:
+    """The row of a run that failed: NaN metrics, ``text`` as end reason and error."""
     row: Dict[str, Any] = {k: float("nan") for k in METRICS}
     row["end_reason"] = row["error"] = text
     row["wall_s"] = float("nan")
@@ -399,12 +403,7 @@ def run_chunk(param_sets: Sequence[Mapping[str, Any]]) -> List[Dict[str, Any]]:
         return [run_one(p) for p in param_sets]     # run, so only that run's row fails
     rows = []
     for summary, error in zip(result.summaries, result.errors):
-        if error is not None:
-            row = _error_row(f"error: {error}")
-        else:
-            row = {k: summary.get(k) for k in METRICS}
-            row["end_reason"] = summary.get("end_reason")
-            row["error"] = None
+        row = _error_row(f"error: {error}") if error is not None else _metrics_row(summary)
         row["wall_s"] = result.wall_s / len(param_sets)    # the chunk's time, shared
         rows.append(row)
     return rows
@@ -420,8 +419,9 @@ def plan_chunks(param_sets: Sequence[Mapping[str, Any]], workers: int,
 
     largest = max(1, largest or BATCH_CHUNK)
     groups: Dict[Any, List[int]] = {}
+    defaults = P.defaults()
     for i, p in enumerate(param_sets):
-        groups.setdefault(batch_key({**P.defaults(), **p}), []).append(i)
+        groups.setdefault(batch_key({**defaults, **p}), []).append(i)
     chunks = []
     for indices in groups.values():
         share = -(-len(indices) // max(1, workers))

@@ -311,12 +311,11 @@ class Plant:
         z, w_u, w_r, th_u, th_r = self.state
         r_u = self._Ru0 - self._a_over_2pi * th_u
         if r_u <= self._Rcu:
-            return (f"unwinder reached its core (r_u = {r_u:.6g} m <= core radius "
-                    f"{self._Rcu:g} m) at t = {self.t:.6g} s")
+            return core_reached_text(r_u, self._Rcu, self.t)
         # one isfinite of the sum; the exact test only when it fails (a finite overflow)
         if not math.isfinite(z + w_u + w_r + th_u + th_r) and not all(
                 math.isfinite(v) for v in self.state):
-            return f"plant state is not finite at t = {self.t:.6g} s"
+            return not_finite_text(self.t)
         return None
 
     # -- outputs -------------------------------------------------------------------------
@@ -390,6 +389,17 @@ class Plant:
         slack = where(z < 0.0, -z * self._L / self._es, 0.0)
         return (t, tension, w_u, w_r, r_u, r_r, c.J_u, c.J_r, dT - n_T, dw_u - n_u,
                 dw_r - n_r, e_T, e_u, e_r, slack, broken)
+
+
+def core_reached_text(r_u: float, core_radius: float, t: float) -> str:
+    """The end reason of a run whose unwinder reached its core."""
+    return (f"unwinder reached its core (r_u = {r_u:.6g} m <= core radius "
+            f"{core_radius:g} m) at t = {t:.6g} s")
+
+
+def not_finite_text(t: float) -> str:
+    """The end reason of a run whose state stopped being finite."""
+    return f"plant state is not finite at t = {t:.6g} s"
 
 
 def _select(condition, if_true, if_false):

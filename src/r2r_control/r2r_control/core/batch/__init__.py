@@ -23,6 +23,7 @@ batch runs (:mod:`.summary`), a few arrays of shape (B,); the signals are kept o
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
@@ -104,10 +105,11 @@ def _validated(param_sets: Sequence[Mapping[str, Any]]) -> List[Dict[str, Any]]:
             raise BatchError(f"run {i}: {exc}") from None
     first = _shared(flats[0])
     for i, flat in enumerate(flats[1:], start=1):
-        for name, value in _shared(flat).items():
-            if value != first.get(name, value) or name not in first:
-                raise BatchError(f"run {i}: {name} = {value!r} differs from run 0's "
-                                 f"{first.get(name)!r} (the runs of one batch share "
+        mine = _shared(flat)
+        for name in BATCH_KEYS:     # (in this order: observer.type before the rules)
+            if mine.get(name) != first.get(name):
+                raise BatchError(f"run {i}: {name} = {mine.get(name)!r} differs from run "
+                                 f"0's {first.get(name)!r} (the runs of one batch share "
                                  f"{', '.join(BATCH_KEYS)}; group them with batch_key)")
     period = sample_period(flats[0]["loop.rate_hz"])
     for i, flat in enumerate(flats):
@@ -249,7 +251,6 @@ def simulate_batch(param_sets: Sequence[Mapping[str, Any]],
         Before the first step, for a bad value (naming the run index and the
         parameter) or runs that do not share :data:`BATCH_KEYS`.
     """
-    import time
     start = time.perf_counter()
     flats = _validated(param_sets)
     loop = _BatchLoop(*_batch_parts(flats), keep_signals)

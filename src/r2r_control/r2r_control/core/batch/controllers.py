@@ -18,9 +18,10 @@ from typing import Optional, Sequence, Tuple
 import numpy as np
 
 from ..controllers import CascadedSMC, PIController
-from ..controllers.smc import SIGN
+from ..controllers.smc import (SIGN, rewinder_speed_reference, sliding_law,
+                                virtual_speed_rate)
 from ..model import R2RModel
-from ..safety import SafetySupervisor
+from ..safety import SafetyLimits, SafetySupervisor
 from .stacked import StackedProfile, stack
 
 
@@ -42,16 +43,13 @@ class BatchSupervisor:
     :func:`~r2r_control.core.safety.supervise`) for B runs; runs without one never act."""
 
     def __init__(self, supervisors: Sequence[Optional[SafetySupervisor]]):
-        present = [s for s in supervisors if s is not None]
         self.enabled = np.array([s is not None for s in supervisors])
-        ref = present[0] if present else None
-
-        def limit(name):
-            return np.array([getattr((s or ref).limits, name) if ref else 0.0
-                             for s in supervisors])
-        self.slack_tension, self.slack_time = limit("slack_tension"), limit("slack_time")
-        self.ramp_step = limit("torque_ramp") * np.array(
-            [(s or ref).period if ref else 0.0 for s in supervisors])
+        stand_in = SafetySupervisor(SafetyLimits(), 1.0)    # (never enabled: never acts)
+        acting = [s or stand_in for s in supervisors]
+        self.slack_tension = np.array([s.limits.slack_tension for s in acting])
+        self.slack_time = np.array([s.limits.slack_time for s in acting])
+        # SafetySupervisor.ramp's step of one sample
+        self.ramp_step = np.array([s.limits.torque_ramp * s.period for s in acting])
         B = len(supervisors)
         self.armed = np.zeros(B, dtype=bool)
         self.low_since = np.full(B, np.nan)
@@ -128,31 +126,22 @@ class BatchSMC:
         T_ref, dT_ref = self.tension_ref.value_and_slope(t)
         v_ref, dv_ref = self.line_speed_ref.value_and_slope(t)
         # 1. rewinder speed loop (eqs. 28, 36-37, 62/72)
-        W_rd = v_ref / r_r
-        dW_rd = dv_ref / r_r - v_ref * dr_r / (r_r * r_r)
+        W_rd, dW_rd = rewinder_speed_reference(v_ref, dv_ref, r_r, dr_r)
         S_r = w_r - W_rd
-        M_r_raw = (-f_r - d_r + dW_rd - self.k_r1 * self._switch(S_r, self.phi_r)
-                   - self.k_r2 * S_r) / g_r
+        M_r_raw = sliding_law(f_r, g_r, d_r, dW_rd, self.k_r1, self._switch(S_r, self.phi_r),
+                              self.k_r2, S_r)
         M_r = _clip(M_r_raw, self.lim_r)
         # 2. tension loop -> virtual unwinder speed (eqs. 26, 31-32, 60/70)
         S_T = T - T_ref
         sw_T = self._switch(S_T, self.phi_T)
         dsw_T = np.where(self.use_sign | ~(np.abs(S_T) < self.phi_T), 0.0, 1.0 / self.phi_T)
-        W_ud = (-f_T - d_T + dT_ref - self.k_T1 * sw_T - self.k_T2 * S_T) / g_T
-        # analytic dW_ud/dt (CascadedSMC's module docstring)
-        dT_hat = f_T + g_T * w_u + d_T
-        dw_r_hat = f_r + g_r * M_r + d_r
-        dS_T = dT_hat - dT_ref
-        dc2 = c.c2 * dr_r / r_r
-        dc3 = c.c3 * dr_r / r_r
-        dg_T = c.c1 * dr_u / r_u
-        df_T = dc2 * w_r * T + c.c2 * (dw_r_hat * T + w_r * dT_hat) + dc3 * w_r + c.c3 * dw_r_hat
-        dN = -df_T - self.k_T2 * dS_T - self.k_T1 * dsw_T * dS_T
-        dW_ud = (dN - W_ud * dg_T) / g_T
+        W_ud = sliding_law(f_T, g_T, d_T, dT_ref, self.k_T1, sw_T, self.k_T2, S_T)
+        dW_ud = virtual_speed_rate(c, r_u, r_r, dr_u, dr_r, T, w_u, w_r, f_T, g_T, f_r, g_r,
+                                   M_r, d_T, d_r, dT_ref, W_ud, self.k_T1, self.k_T2, dsw_T)
         # 3. unwinder speed loop (eqs. 27, 34-35, 61/71)
         S_u = w_u - W_ud
-        M_u_raw = (-f_u - d_u + dW_ud - self.k_u1 * self._switch(S_u, self.phi_u)
-                   - self.k_u2 * S_u) / g_u
+        M_u_raw = sliding_law(f_u, g_u, d_u, dW_ud, self.k_u1, self._switch(S_u, self.phi_u),
+                              self.k_u2, S_u)
         M_u = _clip(M_u_raw, self.lim_u)
         M_u, M_r, safe, bad = self.safety.supervise(t, T, M_u, M_r, (m[6], m[7]))
         return (m[0], M_u, M_r, S_T, S_u, S_r, W_ud, dW_ud, W_rd, dW_rd, T_ref, v_ref,
@@ -191,8 +180,7 @@ class BatchPI:
         T_ref, _ = self.tension_ref.value_and_slope(t)
         v_ref, dv_ref = self.line_speed_ref.value_and_slope(t)
         # rewinder: speed PI with feed-forward
-        W_rd = v_ref / r_r
-        dW_rd = dv_ref / r_r - v_ref * dr_r / (r_r * r_r)
+        W_rd, dW_rd = rewinder_speed_reference(v_ref, dv_ref, r_r, dr_r)
         e_r = W_rd - w_r
         ff_r = r_r * T + self.b_r * w_r + self._awr * (r_r * r_r * r_r) * w_r * w_r
         M_r_raw = ff_r + J_r * (dW_rd + self.kp_speed * e_r + self.ki_speed * self.i_r)

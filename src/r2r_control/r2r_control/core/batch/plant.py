@@ -15,7 +15,7 @@ from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from ..plant import Plant
+from ..plant import Plant, core_reached_text, not_finite_text
 from ..values import sample_time
 from .stacked import stack, stacked_model
 
@@ -156,9 +156,8 @@ class BatchPlant:
 
     def _end_text(self, i: int, r_u: float, core: bool) -> str:
         if core:
-            return (f"unwinder reached its core (r_u = {r_u:.6g} m <= core radius "
-                    f"{float(self.core_radius[i]):g} m) at t = {self.t:.6g} s")
-        return f"plant state is not finite at t = {self.t:.6g} s"
+            return core_reached_text(r_u, float(self.core_radius[i]), self.t)
+        return not_finite_text(self.t)
 
     def measure(self, drawing: np.ndarray) -> Tuple[np.ndarray, ...]:
         """``Plant.measure`` of every run: the Measurement fields as arrays (noise drawn

@@ -23,6 +23,11 @@ _RMS = {
     "d_u_err_rms": lambda tr, e, c: e["d_u"] - tr["d_u"],
     "d_r_err_rms": lambda tr, e, c: e["d_r"] - tr["d_r"],
 }
+#: summarize()'s keys, in its order.
+SUMMARY_KEYS = ("samples", "duration", "end_reason", "tension_rms", "tension_peak",
+                "line_speed_rms", "line_speed_peak", "S_u_rms", "S_r_rms", "torque_u_rms",
+                "torque_r_rms", "torque_u_tv", "torque_r_tv", "d_T_err_rms", "d_u_err_rms",
+                "d_r_err_rms")
 #: summarize()'s peaks: name -> the RMS metric whose error it is the peak of.
 _PEAK = {"tension_peak": "tension_rms", "line_speed_peak": "line_speed_rms"}
 
@@ -89,8 +94,4 @@ class SummaryAccumulator:
         for name in self.tv:
             total = float(self.tv[name][i]) if n > 1 else 0.0
             out[f"{name}_tv"] = total / span
-        order = ["samples", "duration", "end_reason", "tension_rms", "tension_peak",
-                 "line_speed_rms", "line_speed_peak", "S_u_rms", "S_r_rms", "torque_u_rms",
-                 "torque_r_rms", "torque_u_tv", "torque_r_tv", "d_T_err_rms", "d_u_err_rms",
-                 "d_r_err_rms"]
-        return {k: out[k] for k in order}
+        return {k: out[k] for k in SUMMARY_KEYS}

@@ -38,6 +38,7 @@ from ..safety import ResumeGuard, SafetyLimits, SafetySupervisor, supervise
 from ..signals import PiecewiseLinear
 from ..values import ControlOutput, DisturbanceEstimate, Measurement, sample_period
 from .protocol import Controller, wants_safety_supervisor
+from .smc import rewinder_speed_reference
 
 
 @dataclass
@@ -130,8 +131,7 @@ class PIController(Controller):
             hold_T = rs.slack(T)     # no tension integration while a slack web is taken up
 
         # rewinder: speed PI with feed-forward
-        W_rd = v_ref / r_r
-        dW_rd = dv_ref / r_r - v_ref * dr_r / (r_r * r_r)
+        W_rd, dW_rd = rewinder_speed_reference(v_ref, dv_ref, r_r, dr_r)
         e_r = W_rd - w_r
         # r^3 as r r r: plain multiplications give the same bits for floats and numpy
         # arrays (the batch of core.batch computes it so)

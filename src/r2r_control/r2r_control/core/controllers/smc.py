@@ -111,6 +111,37 @@ def saturation(s: float, phi: float) -> float:
     return 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
 
 
+# The laws below use only +, -, *, / on their arguments: floats (CascadedSMC) or numpy
+# arrays of B runs (core.batch) give the same bits.
+
+def rewinder_speed_reference(v_ref, dv_ref, r_r, dr_r):
+    """W_rd = v_ref / r_r and its exact rate (eqs. 28, 40; dr_r/dt of eq. 12)."""
+    return v_ref / r_r, dv_ref / r_r - v_ref * dr_r / (r_r * r_r)
+
+
+def sliding_law(f, g, d_hat, ref_rate, k1, sw, k2, S):
+    """(-f - d_hat + ref_rate - k1 sw(S) - k2 S) / g: the common form of the rewinder
+    torque (eq. 40/62/72), the virtual unwinder speed W_ud (eq. 38/60/70) and the
+    unwinder torque (eq. 39/61/71)."""
+    return (-f - d_hat + ref_rate - k1 * sw - k2 * S) / g
+
+
+def virtual_speed_rate(c, r_u, r_r, dr_u, dr_r, T, w_u, w_r, f_T, g_T, f_r, g_r, M_r,
+                       d_T, d_r, dT_ref, W_ud, k_T1, k_T2, dsw_T):
+    """dW_ud/dt computed analytically from the model (module docstring): the state rates
+    predicted by eqs. 21-23 with the rewinder torque ``M_r`` sent, the radius rates of
+    eqs. 5 and 12, ``dsw_T`` the slope of the switching function (0 for sgn)."""
+    dT_hat = f_T + g_T * w_u + d_T
+    dw_r_hat = f_r + g_r * M_r + d_r
+    dS_T = dT_hat - dT_ref
+    dc2 = c.c2 * dr_r / r_r
+    dc3 = c.c3 * dr_r / r_r
+    dg_T = c.c1 * dr_u / r_u
+    df_T = dc2 * w_r * T + c.c2 * (dw_r_hat * T + w_r * dT_hat) + dc3 * w_r + c.c3 * dw_r_hat
+    dN = -df_T - k_T2 * dS_T - k_T1 * dsw_T * dS_T
+    return (dN - W_ud * dg_T) / g_T
+
+
 class CascadedSMC(Controller):
     """Cascaded sliding-mode tension and speed controller.
 
@@ -191,11 +222,10 @@ class CascadedSMC(Controller):
             d_T, d_u, d_r = (0.0 if rs.slack(T) else w * d_T), w * d_u, w * d_r
 
         # 1. rewinder speed loop (eqs. 28, 36-37, 62/72)
-        W_rd = v_ref / r_r
-        dW_rd = dv_ref / r_r - v_ref * dr_r / (r_r * r_r)
+        W_rd, dW_rd = rewinder_speed_reference(v_ref, dv_ref, r_r, dr_r)
         S_r = w_r - W_rd
         sw_r = sign(S_r) if use_sign else saturation(S_r, g.phi_r)
-        M_r_raw = (-f_r - d_r + dW_rd - g.k_r1 * sw_r - g.k_r2 * S_r) / g_r
+        M_r_raw = sliding_law(f_r, g_r, d_r, dW_rd, g.k_r1, sw_r, g.k_r2, S_r)
         lim_r = self._lim_r
         M_r = min(max(M_r_raw, -lim_r), lim_r)
         if resuming:
@@ -208,24 +238,14 @@ class CascadedSMC(Controller):
         else:
             sw_T = saturation(S_T, g.phi_T)
             dsw_T = 1.0 / g.phi_T if abs(S_T) < g.phi_T else 0.0
-        N = -f_T - d_T + dT_ref - g.k_T1 * sw_T - g.k_T2 * S_T
-        W_ud = N / g_T
-
-        # analytic dW_ud/dt (see module docstring)
-        dT_hat = f_T + g_T * w_u + d_T
-        dw_r_hat = f_r + g_r * M_r + d_r
-        dS_T = dT_hat - dT_ref
-        dc2 = c.c2 * dr_r / r_r
-        dc3 = c.c3 * dr_r / r_r
-        dg_T = c.c1 * dr_u / r_u
-        df_T = dc2 * w_r * T + c.c2 * (dw_r_hat * T + w_r * dT_hat) + dc3 * w_r + c.c3 * dw_r_hat
-        dN = -df_T - g.k_T2 * dS_T - g.k_T1 * dsw_T * dS_T
-        dW_ud = (dN - W_ud * dg_T) / g_T
+        W_ud = sliding_law(f_T, g_T, d_T, dT_ref, g.k_T1, sw_T, g.k_T2, S_T)
+        dW_ud = virtual_speed_rate(c, r_u, r_r, dr_u, dr_r, T, w_u, w_r, f_T, g_T, f_r, g_r,
+                                   M_r, d_T, d_r, dT_ref, W_ud, g.k_T1, g.k_T2, dsw_T)
 
         # 3. unwinder speed loop (eqs. 27, 34-35, 61/71)
         S_u = w_u - W_ud
         sw_u = sign(S_u) if use_sign else saturation(S_u, g.phi_u)
-        M_u_raw = (-f_u - d_u + dW_ud - g.k_u1 * sw_u - g.k_u2 * S_u) / g_u
+        M_u_raw = sliding_law(f_u, g_u, d_u, dW_ud, g.k_u1, sw_u, g.k_u2, S_u)
         lim_u = self._lim_u
         M_u = min(max(M_u_raw, -lim_u), lim_u)
         if resuming:
