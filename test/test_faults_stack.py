@@ -25,7 +25,7 @@ sys.path.insert(0, os.path.join(HERE, "..", "src", "r2r_control"))
 
 from r2r_control.dataio import topics  # noqa: E402
 from r2r_control.dataio.run_data import load_run  # noqa: E402
-from r2r_control.dataio.bagio import read_bag, read_strings  # noqa: E402
+from r2r_control.dataio.bagio import bag_summary, read_bag, read_strings  # noqa: E402
 
 from domains import free_domain  # noqa: E402
 from faults_stack import (HGDOB, RECORDER_LOSS, NodeProcess, Watcher,  # noqa: E402
@@ -130,16 +130,37 @@ def observer_killed(tmp_path_factory):
 def test_observer_killed_run_goes_on(observer_killed):
     codes = observer_killed["codes"]
     assert codes["observer"] == -9
-    loss = recorder_loss(observer_killed["stack"]["recorder"])
-    if loss:
-        print(f"NOTE: {loss} ({RECORDER_LOSS})")
     assert {n: codes[n] for n in ("plant", "controller", "observer2")} == \
         {"plant": 0, "controller": 0, "observer2": 0}, observer_killed["stack"].logs()
-    assert codes["recorder"] == (3 if loss else 0), observer_killed["stack"].logs()
     if observer_killed["note"]:
         print("NOTE:", observer_killed["note"])
     status = observer_killed["stack"]["plant"].log()
     assert f"run finished after {N_OBS - 1} steps" in status, status[-2000:]
+
+
+def test_observer_killed_bag_says_which_estimates_no_one_can_vouch_for(observer_killed):
+    """The estimates from the kill to the new observer's first one are missing, and the
+    bag says so (incomplete, recorder exit 3): the new process cannot say whether its
+    predecessor published them (it did publish those in flight to the recorder at the
+    kill), so they are *unvouched*, not "never published".  Every other topic is whole."""
+    bag = observer_killed["bag"]
+    custom = bag_summary(bag)["custom_data"]
+    missing = json.loads(custom["r2r.missing"])
+    unvouched = json.loads(custom["r2r.unvouched"])
+    est = read_bag(bag, [topics.ESTIMATE])[topics.ESTIMATE].stamp_ns
+    i = int(np.argmax(np.diff(est)))
+    gap = int((est[i + 1] - est[i]) // PERIOD_NS) - 1      # no estimate in the bag
+    print(f"r2r.missing {missing}; r2r.unvouched {unvouched}; the bag's gap of estimates: "
+          f"{gap} samples")
+    assert custom["r2r.complete"] == "false" and "restarted mid-run" in \
+        custom["r2r.incomplete_reason"], custom["r2r.incomplete_reason"]
+    assert observer_killed["codes"]["recorder"] == 3, observer_killed["stack"].logs()
+    assert unvouched[topics.ESTIMATE] == gap > 0
+    others = {t: n for t, n in missing.items() if t != topics.ESTIMATE and n}
+    lost = missing[topics.ESTIMATE] - gap
+    if others or lost:          # (the recorder's own loss, not the kill's: see its logs)
+        print(f"NOTE: {others} missing, {lost} estimates beyond the gap ({RECORDER_LOSS})")
+    assert lost >= 0 and all(n == 0 for t, n in unvouched.items() if t != topics.ESTIMATE)
 
 
 def test_observer_killed_fallback_and_bounded(observer_killed):
@@ -160,29 +181,35 @@ def test_observer_killed_fallback_and_bounded(observer_killed):
     assert est[-1] > observer_killed["restarted_at"], "no estimate after the restart"
     cmd = data[topics.COMMAND]
     assert np.all(np.isfinite(cmd.effort))
-    # the gap of estimates: from the kill to the restart
+    # the gap of estimates in the bag: from the kill to the new observer's first one
     gap = np.diff(est)
     i = int(np.argmax(gap))
     gap_from, gap_to = est[i], est[i + 1]
-    # killed_at is the test's own view of the plant at the kill, which lags the plant on a
-    # loaded machine (seen: 0.41 s of sim time, i.e. 410 samples at ~1000/s): a lower
-    # bound of where the estimates stop, and a loose upper one
-    assert observer_killed["killed_at"] - 0.05 <= gap_from <= observer_killed["killed_at"] + 1.0
-    assert gap_to >= observer_killed["restarted_at"]
-    missing = int(round((gap_to - gap_from) / PERIOD)) - 1
-    print(f"observer SIGKILLed at sim t = {observer_killed['killed_at']:.3f} s, restarted at "
-          f"{observer_killed['restarted_at']:.3f} s: no estimates for t in ({gap_from:.3f}, "
-          f"{gap_to:.3f}) s ({missing} samples), fallback_steps = {fallback}; tension after "
-          f"the kill in [{T[after].min():.3f}, {T[after].max():.3f}] N")
-    # Every sample from the kill to the restart had no estimate anywhere, so the controller
-    # computed it with plain SMC; so did it a little longer, until DDS discovery of the new
-    # observer reached the controller.  The bag holds the new observer's estimates from
-    # its first one on (the recorder fetches what it missed from the observer's history),
-    # so the bag's gap is a lower bound of the fallback, and the controller's diagnostics
+    # Where the estimates stopped, by the controller: its first sample without one.  In
+    # lockstep it waits for each estimate while it compensates, so the plant published
+    # measurement k only after the estimate of k - 1 reached the controller; killed_at,
+    # the test's own view of the plant read after the kill, is a lower bound, and a loose
+    # upper one (it lags the plant on a loaded machine: seen 0.41 s).  The bag may lack
+    # the estimates in flight to the recorder at the kill (seen: 189), which died with the
+    # observer: gap_from <= fallback_from.
+    fallback_from = _fallback_from(data)
+    killed_at = observer_killed["killed_at"]
+    assert killed_at - 1e-6 <= fallback_from <= killed_at + 1.0, (killed_at, fallback_from)
+    assert gap_from <= fallback_from + 1e-6 and gap_to >= observer_killed["restarted_at"]
+    in_flight = int(round((fallback_from - gap_from) / PERIOD)) - 1
+    missing = int(round((gap_to - fallback_from) / PERIOD))
+    print(f"observer SIGKILLed at sim t = {killed_at:.3f} s, restarted at "
+          f"{observer_killed['restarted_at']:.3f} s: no estimates at the controller for t in "
+          f"[{fallback_from:.3f}, {gap_to:.3f}) s ({missing} samples; {max(in_flight, 0)} "
+          f"more the controller had are not in the bag), fallback_steps = {fallback}; "
+          f"tension after the kill in [{T[after].min():.3f}, {T[after].max():.3f}] N")
+    # Every sample from the kill to the new observer's first estimate had no estimate
+    # anywhere, so the controller computed it with plain SMC; so did it a little longer,
+    # until DDS discovery of the new observer reached the controller, and its diagnostics
     # say when it stopped falling back.
-    dead = int(round((observer_killed["restarted_at"] - gap_from) / PERIOD))
+    dead = int(round((observer_killed["restarted_at"] - fallback_from) / PERIOD))
     resumed = _fallback_over_at(data)
-    since_kill = int(round((resumed - gap_from) / PERIOD))
+    since_kill = int(round((resumed - fallback_from) / PERIOD))
     print(f"fallback on {fallback - missing} samples after the new observer's first estimate; "
           f"compensation back at t = {resumed:.3f} s")
     assert 0.9 * dead <= missing <= fallback <= since_kill + 150, \
@@ -190,6 +217,18 @@ def test_observer_killed_fallback_and_bounded(observer_killed):
     assert resumed - observer_killed["restarted_at"] < 10.0     # "a few seconds" of discovery
     rms_fallback = np.sqrt(np.mean((T - 50.0)[(t > gap_from + 0.5) & (t < gap_to)] ** 2))
     print(f"tension rms error with plain SMC {rms_fallback:.4f} N")
+
+
+def _fallback_from(data) -> float:
+    """Sample time (s) of the controller's first sample without an estimate.  Its
+    diagnostics go out at most every 0.1 s, stamped with the sample just computed; the
+    first with ``fallback_steps`` n > 0 counts n samples in a row since the kill (no
+    estimate exists until the new observer's first one), so they began n - 1 before."""
+    d = data[topics.DIAGNOSTICS["controller"]]
+    fb = d.effort[:, list(d.names).index("fallback_steps")]
+    first = int(np.argmax(fb > 0))
+    assert fb[first] > 0, "the controller never fell back"
+    return (int(d.stamp_ns[first]) - (int(fb[first]) - 1) * PERIOD_NS) / 1e9
 
 
 def _fallback_over_at(data) -> float:
@@ -212,7 +251,8 @@ def test_observer_restart_compensation_resumes(observer_killed):
     after = est[est >= back_ns]
     expected = np.arange(back_ns, (N_OBS - 1) * PERIOD_NS + 1, PERIOD_NS)
     if len(after) != len(expected):
-        print(f"NOTE: the recorder lost {len(expected) - len(after)} estimates in this run")
+        print(f"NOTE: {len(expected) - len(after)} estimates from the new observer's first "
+              "one on are not in the bag (never published by it, or lost by the recorder)")
     assert len(after) > 0.9 * len(expected) and np.all(np.isin(after, expected))
     # ... the estimates track the true disturbance (HGDOB, eps = 1 ms) ...
     run = load_run(bag)

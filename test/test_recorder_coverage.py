@@ -73,11 +73,53 @@ def test_history_publisher_repair_tells_never_sent_from_evicted():
     for k in (0, 1, 2, 3, 5, 6, 7):                  # 4 never sent; 0, 1 fall out (depth 5)
         pub.publish(_raw(k))
     pub.publish(_raw(7))                             # a re-send keeps one entry
-    sent, never, evicted = pub.repair([[0, 8]], PERIOD)
+    sent, never, evicted, unknown = pub.repair([[0, 8]], PERIOD)
     assert sent == 5                                  # 2, 3, 5, 6, 7
     assert evicted == [[0, 1]]                        # sent once, older than the history
     assert never == [[4, 4], [8, 8]]                  # never published
+    assert unknown == []                              # it was there from sample 0 on
     assert pub._repair_pub.sent == [_raw(k) for k in (2, 3, 5, 6, 7)]
+
+
+@pytest.mark.parametrize("vouches_from, expect_unknown", [(None, [[0, 4]]), (0, [])])
+def test_history_publisher_of_a_restarted_node_cannot_vouch_for_its_predecessor(
+        vouches_from, expect_unknown):
+    """A process whose first sample is 5 (an observer started again mid-run) cannot say
+    whether samples 0-4 were published (its predecessor may have sent them): unknown,
+    not "never published" -- unless it vouches from 0 on, as the plant does."""
+    from r2r_control.ros.node_runtime import HistoryPublisher
+
+    pub = HistoryPublisher(_FakeNode(), None, "/r2r/disturbance_estimate", None, depth=100,
+                           vouches_from=vouches_from)
+    sent, never, evicted, unknown = pub.repair([[0, 3]], PERIOD)
+    assert sent == 0 and evicted == []
+    assert (unknown, never) == (([[0, 3]], []) if vouches_from is None else ([], [[0, 3]]))
+    for k in (5, 6, 8):
+        pub.publish(_raw(k))
+    sent, never, evicted, unknown = pub.repair([[0, 9]], PERIOD)
+    assert sent == 3 and evicted == [] and unknown == expect_unknown
+    assert never == ([[7, 7], [9, 9]] if vouches_from is None else [[0, 4], [7, 7], [9, 9]])
+
+
+def test_coverage_unvouched_stays_missing_but_is_not_asked_again():
+    c = Coverage(PERIOD, 100)
+    meas = Coverage(PERIOD, 100)
+    for k in range(100):
+        if k not in (30, 40, 41):
+            c.add(k)
+        if k != 41:
+            meas.add(k)
+    meas.mark_absent([[41, 41]])                     # the plant dropped measurement 41
+    c.mark_unvouched([[40, 41]])                     # a restarted producer cannot say
+    assert c.missing(100) == [[30, 30]]              # only 30 is asked for again
+    assert c.count_missing(100) == 3 and c.count_unvouched(100) == 2
+    assert c.absent_where(meas) == 1                 # no sample 41 without measurement 41
+    assert c.count_missing(100) == 2 and c.count_unvouched(100) == 1
+    assert c.count_absent(100) == 1
+    c.add(40)                                        # it came after all
+    assert c.count_unvouched(100) == 0 and c.count_missing(100) == 1
+    c.mark_unvouched([[50, 50]])                     # a recorded sample stays recorded
+    assert c.has(50) and c.count_missing(100) == 1
 
 
 @pytest.mark.parametrize("replace, expect", [(False, 1.0), (True, 3.0)])

@@ -98,6 +98,10 @@ SIGNAL_TOPICS = {
     TRUTH: (JOINT_STATE, TRUTH_LABELS),
 }
 
+#: Signal topics computed from the measurement of the same sample (the observer's and the
+#: controller's): no node publishes their sample k unless it received measurement k.
+DOWNSTREAM_TOPICS = (ESTIMATE, COMMAND, INTERNALS)
+
 #: Labels of each node's ``/r2r/<node>/diagnostics`` labelled vector (event counters,
 #: published when a counter changes and at the end of the run).
 DIAGNOSTIC_LABELS = {

@@ -405,9 +405,15 @@ class HistoryPublisher:
     stored samples on ``topics.repair_topic(topic)`` when the recorder asks for samples
     DDS did not deliver to it (see :mod:`r2r_control.dataio.topics`).  Every other attribute is
     the wrapped rclpy publisher's.
+
+    ``vouches_from`` is the first stamp (ns) of which this publisher can say whether it was
+    published; None (the default) means its own first sample.  A node restarted mid-run
+    (an observer killed and started again) cannot speak for the samples of the process
+    before it: the plant, which defines the run, passes 0.
     """
 
-    def __init__(self, node: Node, msg_type, topic: str, qos: QoSProfile, depth: int):
+    def __init__(self, node: Node, msg_type, topic: str, qos: QoSProfile, depth: int,
+                 vouches_from: Optional[int] = None):
         self.topic = topic
         self.publisher = node.create_publisher(msg_type, topic, qos)
         self._publish = self.publisher.publish
@@ -416,6 +422,7 @@ class HistoryPublisher:
         self._by_stamp: Dict[int, bytes] = {}
         self._order: collections.deque = collections.deque()
         self._depth = int(depth)
+        self._vouches_from = vouches_from
 
     @property
     def depth(self) -> int:
@@ -427,6 +434,8 @@ class HistoryPublisher:
         sec, nsec = _STAMP.unpack_from(raw, 4)
         stamp = sec * 1_000_000_000 + nsec
         by_stamp = self._by_stamp
+        if self._vouches_from is None:
+            self._vouches_from = stamp
         if stamp not in by_stamp:
             self._order.append(stamp)
             if len(self._order) > self._depth:
@@ -434,15 +443,17 @@ class HistoryPublisher:
         by_stamp[stamp] = raw
 
     def repair(self, ranges: Sequence[Sequence[int]], period_ns: int
-               ) -> Tuple[int, List[List[int]], List[List[int]]]:
+               ) -> Tuple[int, List[List[int]], List[List[int]], List[List[int]]]:
         """Re-send the samples of the inclusive index ranges ``ranges`` (sample k is
         stamped ``k * period_ns``).
 
         Returns (number sent, ranges never published, ranges published but already
-        dropped from the history: older than its ``depth`` samples)."""
-        sent, never, evicted = 0, [], []
+        dropped from the history: older than its ``depth`` samples, ranges it cannot
+        vouch for: older than ``vouches_from``)."""
+        sent, never, evicted, unknown = 0, [], [], []
         oldest = self._order[0] if self._order else None
         full = len(self._order) >= self._depth
+        since = self._vouches_from
         for first, last in ranges:
             for k in range(int(first), int(last) + 1):
                 stamp = k * period_ns
@@ -450,11 +461,13 @@ class HistoryPublisher:
                 if raw is not None:
                     self._repair_pub.publish(raw)
                     sent += 1
+                elif since is None or stamp < since:
+                    unknown.append(k)
                 elif full and oldest is not None and stamp < oldest:
                     evicted.append(k)
                 else:
                     never.append(k)
-        return sent, index_ranges(never), index_ranges(evicted)
+        return sent, index_ranges(never), index_ranges(evicted), index_ranges(unknown)
 
     def __getattr__(self, name: str):
         return getattr(self.publisher, name)
@@ -550,14 +563,14 @@ class StackNode(Node):
         return sum(1 for info in self.get_publishers_info_by_topic(topic_name)
                    if info.topic_type == expected)
 
-    def create_signal_publisher(self, msg_type, topic: str, qos: QoSProfile
-                                ) -> HistoryPublisher:
+    def create_signal_publisher(self, msg_type, topic: str, qos: QoSProfile,
+                                vouches_from: Optional[int] = None) -> HistoryPublisher:
         """A :class:`HistoryPublisher` of ``topic``; the node then answers the
         recorder's repair requests for it and, at the end of the run, lingers until every
         recorder has said its bag is complete (bounded by ``loop.linger_timeout``)."""
         params = getattr(self, "params", {}) or {}
         pub = HistoryPublisher(self, msg_type, topic, qos,
-                               int(params.get("loop.history_depth", 60000)))
+                               int(params.get("loop.history_depth", 60000)), vouches_from)
         history = self.__dict__.setdefault("_r2r_history", {})
         if not history:
             self._r2r_recorders: Dict[str, str] = {}
@@ -593,14 +606,15 @@ class StackNode(Node):
                                    throttle_duration_sec=5.0)
             return
         self._r2r_last_repair = time.monotonic()
-        sent, never, evicted = pub.repair(ranges, period_ns)
+        sent, never, evicted, unknown = pub.repair(ranges, period_ns)
         self.get_logger().info(
             f"repair of {pub.topic} for {req.get('id', '?')}: re-sent {sent} sample(s); "
             f"{sum(b - a + 1 for a, b in never)} never published, "
-            f"{sum(b - a + 1 for a, b in evicted)} older than loop.history_depth")
+            f"{sum(b - a + 1 for a, b in evicted)} older than loop.history_depth, "
+            f"{sum(b - a + 1 for a, b in unknown)} from before this process's first sample")
         self._r2r_repair_done.publish(String(data=json.dumps(
             {"id": req.get("id"), "topic": pub.topic, "node": self.get_fully_qualified_name(),
-             "sent": sent, "unavailable": never, "evicted": evicted})))
+             "sent": sent, "unavailable": never, "evicted": evicted, "unknown": unknown})))
 
     def _on_recorder_status(self, msg: String) -> None:
         try:

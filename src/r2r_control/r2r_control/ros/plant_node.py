@@ -84,9 +84,11 @@ class PlantNode(StackNode):
         self._sample_bytes: Optional[Tuple[int, bytes, bytes]] = None   # the current sample
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
 
+        # the plant defines the run: it says of every sample from 0 on whether it sent it
         self.pub_meas = self.create_signal_publisher(JointState, topics.MEASUREMENT,
-                                                     QOS_PUBLISH)
-        self.pub_truth = self.create_signal_publisher(JointState, topics.TRUTH, QOS_PUBLISH)
+                                                     QOS_PUBLISH, vouches_from=0)
+        self.pub_truth = self.create_signal_publisher(JointState, topics.TRUTH, QOS_PUBLISH,
+                                                      vouches_from=0)
         self.pub_status = self.create_publisher(String, topics.STATUS, QOS_STATUS)
         self.pub_clock = (self.create_publisher(ClockMsg, topics.CLOCK, QOS_PUBLISH)
                           if self.mode == "lockstep" else None)

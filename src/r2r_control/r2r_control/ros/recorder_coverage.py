@@ -4,7 +4,10 @@ Every signal topic of the stack carries one message per sample k, stamped exactl
 ``k * period_ns`` (``core.values.sample_time``), so a bag is complete when, for every
 signal topic, each k of the run is either recorded or known never to have been
 published (a sample the plant dropped on purpose, a measurement the controller never
-received in real time).  :class:`Coverage` keeps that per topic in one byte per sample;
+received in real time).  A sample from before the first one of a producer that was
+restarted mid-run is *unvouched*: that process cannot say whether its predecessor
+published it, so it stays missing, but is not asked for again.  :class:`Coverage`
+keeps that per topic in one byte per sample;
 :func:`ranges` turns index lists into the inclusive ranges the repair protocol uses
 (:mod:`r2r_control.dataio.topics`).
 """
@@ -15,7 +18,7 @@ from typing import Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-MISSING, HAVE, ABSENT = 0, 1, 2
+MISSING, HAVE, ABSENT, UNVOUCHED = 0, 1, 2, 3
 
 
 def ranges(indices: Iterable[int]) -> List[List[int]]:
@@ -36,7 +39,8 @@ def count(ranges_: Sequence[Sequence[int]]) -> int:
 
 
 class Coverage:
-    """Samples 0..capacity-1 of one topic: missing, recorded, or known absent.
+    """Samples 0..capacity-1 of one topic: missing, recorded, known absent, or
+    unvouched (missing, and its producer cannot say whether it was ever published).
 
     Parameters
     ----------
@@ -82,14 +86,35 @@ class Coverage:
 
     def mark_absent(self, ranges_: Sequence[Sequence[int]]) -> None:
         """The producer says these samples were never published: not missing."""
+        self._mark(ranges_, ABSENT, (MISSING, UNVOUCHED))
+
+    def mark_unvouched(self, ranges_: Sequence[Sequence[int]]) -> None:
+        """The producer cannot say (they are older than its first sample: it was
+        restarted): still missing, but not asked for again."""
+        self._mark(ranges_, UNVOUCHED, (MISSING,))
+
+    def _mark(self, ranges_: Sequence[Sequence[int]], state: int,
+              from_states: Tuple[int, ...]) -> None:
         for a, b in ranges_:
             a, b = max(0, int(a)), min(self.capacity - 1, int(b))
             if b < a:
                 continue
             self._grow(b)
             for k in range(a, b + 1):
-                if self._state[k] == MISSING:
-                    self._state[k] = ABSENT
+                if self._state[k] in from_states:
+                    self._state[k] = state
+
+    def absent_where(self, upstream: "Coverage") -> int:
+        """Unvouched samples whose ``upstream`` sample is known absent become absent
+        (no node publishes sample k downstream of a measurement k the plant never
+        published); returns how many."""
+        n = min(len(self._state), len(upstream._state))
+        mine = np.frombuffer(bytes(self._state[:n]), dtype=np.uint8)
+        theirs = np.frombuffer(bytes(upstream._state[:n]), dtype=np.uint8)
+        settled = np.flatnonzero((mine == UNVOUCHED) & (theirs == ABSENT))
+        for k in settled.tolist():
+            self._state[k] = ABSENT
+        return int(settled.size)
 
     def missing(self, upto: int, limit: int = 100000) -> List[List[int]]:
         """Inclusive ranges of the missing samples below ``upto`` (at most ``limit``
@@ -120,8 +145,15 @@ class Coverage:
         upto = min(int(upto), len(self._state))
         return self._state.count(ABSENT, 0, upto) if upto > 0 else 0
 
+    def count_unvouched(self, upto: int) -> int:
+        """Samples below ``upto`` that are missing and that their producer cannot vouch
+        for (part of :meth:`count_missing`)."""
+        upto = min(int(upto), len(self._state))
+        return self._state.count(UNVOUCHED, 0, upto) if upto > 0 else 0
+
     def count_missing(self, upto: int) -> int:
-        """Samples below ``upto`` neither recorded nor known absent (exact, however many)."""
+        """Samples below ``upto`` neither recorded nor known absent (exact, however many;
+        unvouched ones included)."""
         upto = min(int(upto), self.capacity)
         if upto <= 0:
             return 0

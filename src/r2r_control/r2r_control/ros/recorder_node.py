@@ -33,6 +33,9 @@ End of the bag:
 The metadata ``custom_data`` says what the bag holds: ``r2r.complete`` (``true`` /
 ``false``), ``r2r.incomplete_reason``, ``r2r.missing`` (JSON, topic -> samples
 missing), ``r2r.absent`` (JSON, topic -> samples its producer says it never published),
+``r2r.unvouched`` (JSON, topic -> the missing samples no producer can account for: older
+than the first sample of a producer restarted mid-run, e.g. an observer killed and
+started again; the bag is then incomplete),
 ``r2r.expected_topics`` (JSON list of the signal topics the bag must hold every sample
 of), ``r2r.end_status`` (JSON, the plant's final status) and ``r2r.refused_stamps``
 (signal messages refused because their stamp is no sample time of this run -- off the
@@ -428,14 +431,27 @@ class RecorderNode(StackNode):
             done = json.loads(msg.data)
             if done.get("id") != self.node_id or done.get("topic") not in self.coverage:
                 return
-            self.coverage[done["topic"]].mark_absent(done.get("unavailable") or [])
+            cov = self.coverage[done["topic"]]
+            cov.mark_absent(done.get("unavailable") or [])
+            cov.mark_unvouched(done.get("unknown") or [])
         except (ValueError, TypeError, AttributeError):
             return
+        self._settle_unvouched()
         self._done[done["topic"]] = done
         if done.get("evicted"):
             self.get_logger().error(
                 f"{done['topic']}: {count(done['evicted'])} sample(s) are no longer in "
                 f"{done.get('node')}'s history (loop.history_depth)")
+
+    def _settle_unvouched(self) -> None:
+        """A downstream sample no producer can vouch for is absent when the plant never
+        published its measurement: no node computes sample k without measurement k."""
+        meas = self.coverage.get(topics.MEASUREMENT)
+        if meas is None:
+            return
+        for topic in topics.DOWNSTREAM_TOPICS:
+            if topic in self.coverage:
+                self.coverage[topic].absent_where(meas)
 
     # -- repair -----------------------------------------------------------------------------
     def _open_repair_channel(self) -> RepairChannel:
@@ -672,19 +688,26 @@ class RecorderNode(StackNode):
         """What the bag holds, as written into its metadata ``custom_data``."""
         samples = (int(self._end_status.get("samples", 0)) if self._end_status
                    else self.coverage[topics.MEASUREMENT].highest + 1)
+        self._settle_unvouched()
         missing = {t: self.coverage[t].count_missing(samples) for t in self._expected}
         absent = {t: self.coverage[t].count_absent(samples) for t in self._expected}
+        unvouched = {t: self.coverage[t].count_unvouched(samples) for t in self._expected}
         reason = self._incomplete_reason
         if not reason and self._end_status is None:
             reason = "the bag ends before the plant reported the end of the run"
         if not reason and any(missing.values()):
             reason = "samples missing: " + summarize(list(missing.items()))
+            if any(unvouched.values()):
+                reason += (" (of them " + summarize(list(unvouched.items())) + " from before "
+                           "the first sample of a producer restarted mid-run: whether they "
+                           "were ever published, no one can say)")
         if not reason and any(self.conflicts.values()):
             reason = ("samples that came twice with different contents (another publisher "
                       "on the stack's topics; the first one is in the bag): "
                       + summarize(list(self.conflicts.items())))
         return {"complete": not reason, "reason": reason, "missing": missing,
-                "absent": absent, "samples": samples, "end_status": self._end_status}
+                "absent": absent, "unvouched": unvouched, "samples": samples,
+                "end_status": self._end_status}
 
     def _finish(self, status: int) -> None:
         info = self.close()
@@ -712,6 +735,7 @@ class RecorderNode(StackNode):
             # samples the producers said they never published (a dropped measurement, an
             # answer never sent), and the topics the bag must hold every sample of
             writer.set_custom_data("r2r.absent", json.dumps(info["absent"]))
+            writer.set_custom_data("r2r.unvouched", json.dumps(info["unvouched"]))
             writer.set_custom_data("r2r.expected_topics", json.dumps(self._expected))
             writer.set_custom_data("r2r.end_status", json.dumps(info["end_status"] or {}))
             writer.set_custom_data("r2r.refused_stamps", str(self.refused_stamps))
