@@ -23,6 +23,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "helpers"))
 sys.path.insert(0, os.path.join(HERE, "..", "src", "r2r_control"))
 
+from r2r_control.core.health import STALE, WARN  # noqa: E402
 from r2r_control.dataio import topics  # noqa: E402
 from r2r_control.ros.node_runtime import make_joint_state  # noqa: E402
 
@@ -72,6 +73,7 @@ def fed_nodes(tmp_path_factory):
     for topic in (topics.COMMAND, topics.INTERNALS, topics.ESTIMATE,
                   topics.DIAGNOSTICS["controller"], topics.DIAGNOSTICS["observer"]):
         w.subscribe(topic, depth=5000)
+    w.subscribe(topics.ROS_DIAGNOSTICS, kind="health", depth=5000)
     pub = w.publisher(topics.MEASUREMENT)
     ctrl = NodeProcess("controller", node_env(), tmp, param_files=PAPER, overrides={
         "loop.mode": "realtime", "controller.use_observer": False,
@@ -211,6 +213,26 @@ def test_stale_measurements_one_event_ramp_down_then_resume(fed_nodes):
     assert _final_counter(fed_nodes, "controller", "safe_mode") == 0.0
 
 
+def test_health_on_diagnostics_follows_the_faults(fed_nodes):
+    """/diagnostics: the bad measurements are a warning of both nodes; the stop of the
+    measurements is STALE ("stale input") while it lasts, and no longer once they are back."""
+    w, phases, _procs = fed_nodes
+    ctrl, obs = w.health("controller"), w.health("observer")
+    before = [(lvl, text) for wall, lvl, text in ctrl if wall < phases["stop_wall"]]
+    assert any(lvl == WARN and "measurements refused" in text for lvl, text in before), before
+    assert any(lvl == WARN and "measurements refused" in text for _w, lvl, text in obs), obs
+    stale_from = phases["stop_wall"] + MEAS_TIMEOUT
+    during = [(lvl, text) for wall, lvl, text in ctrl
+              if stale_from < wall < phases["resume_wall"]]
+    assert during and all(lvl == STALE and text.startswith("stale input")
+                          for lvl, text in during), during
+    after = [(lvl, text) for wall, lvl, text in ctrl
+             if phases["resume_wall"] + 0.3 < wall < phases["end_wall"]]
+    assert after and all("stale input" not in text for _lvl, text in after), after
+    print(f"controller health: before the stop {sorted(set(before))}; stopped {during[0]}; "
+          f"back {after[-1]}")
+
+
 # ---------------------------------------------------------------------------------------
 # Plant: bad commands, then no commands
 # ---------------------------------------------------------------------------------------
@@ -230,6 +252,7 @@ def test_plant_bad_commands_and_command_timeout(tmp_path):
     w = Watcher()
     w.subscribe(topics.MEASUREMENT, depth=20000)
     w.subscribe(topics.DIAGNOSTICS["plant"], depth=1000)
+    w.subscribe(topics.ROS_DIAGNOSTICS, kind="health", depth=1000)
     pub = w.publisher(topics.COMMAND)
     plant = NodeProcess("plant", node_env(), tmp_path, param_files=PAPER, overrides={
         "loop.mode": "realtime", "plant.wait_for_subscribers": 0,
@@ -285,3 +308,9 @@ def test_plant_bad_commands_and_command_timeout(tmp_path):
           f"{stale_after:.0f}")
     assert delay <= timeout + 0.5, delay    # (sample time; generous for a loaded machine)
     assert stale_after - stale_before > 100
+    # /diagnostics: the refused commands were a warning, the stop of the commands is STALE
+    health = w.health("plant")
+    assert any("commands refused" in text for wall, _lvl, text in health if wall < stop_wall)
+    stopped = [(lvl, text) for wall, lvl, text in health if wall > stop_wall + 0.3]
+    assert stopped and all(lvl == STALE and text.startswith("stale commands")
+                           for lvl, text in stopped), stopped

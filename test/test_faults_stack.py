@@ -25,7 +25,8 @@ sys.path.insert(0, os.path.join(HERE, "..", "src", "r2r_control"))
 
 from r2r_control.dataio import topics  # noqa: E402
 from r2r_control.dataio.run_data import load_run  # noqa: E402
-from r2r_control.dataio.bagio import bag_summary, read_bag, read_strings  # noqa: E402
+from r2r_control.core.health import ERROR, OK, WARN  # noqa: E402
+from r2r_control.dataio.bagio import bag_summary, read_bag, read_health, read_strings  # noqa: E402
 
 from domains import free_domain  # noqa: E402
 from faults_stack import (HGDOB, RECORDER_LOSS, NodeProcess, Watcher,  # noqa: E402
@@ -47,6 +48,11 @@ def _wait_done(stack, names, timeout):
 
 def _final_status(bag):
     return json.loads(read_strings(bag, topics.STATUS)[-1][1])
+
+
+def _health(bag, node):
+    """``(level, message)`` of every /diagnostics status of ``node`` in the bag."""
+    return [(h.level, h.message) for h in read_health(bag) if h.name == node]
 
 
 def _diagnostics(data, node):
@@ -217,6 +223,10 @@ def test_observer_killed_fallback_and_bounded(observer_killed):
     assert resumed - observer_killed["restarted_at"] < 10.0     # "a few seconds" of discovery
     rms_fallback = np.sqrt(np.mean((T - 50.0)[(t > gap_from + 0.5) & (t < gap_to)] ** 2))
     print(f"tension rms error with plain SMC {rms_fallback:.4f} N")
+    # /diagnostics (recorded): the fallback is the controller's warning, then it is over
+    health = _health(bag, "controller")
+    assert any(lvl == WARN and "observer fallback" in text for lvl, text in health), health
+    assert health[-1] == (OK, "OK"), health[-5:]
 
 
 def _fallback_from(data) -> float:
@@ -337,6 +347,8 @@ def test_message_loss_realtime(tmp_path):
     else:
         print(f"NOTE: the loop did not keep up with {RT_RATE:g} Hz ({facts}): tension in "
               f"[{T.min():.2f}, {T.max():.2f}] N not judged")
+    health = _health(bag, "plant")     # /diagnostics: the drops are the plant's warning
+    assert any(lvl == WARN and "samples dropped" in text for lvl, text in health), health
     print(f"real time at {RT_RATE:g} Hz, drop_fraction 0.05: {n} samples, {len(missing)} "
           f"measurements missing from the bag, dropped_samples = {dropped}; achieved "
           f"{status.get('achieved_rate_hz', math.nan):.0f} Hz, late commands "
@@ -400,6 +412,12 @@ def test_web_break_safe_action(tmp_path, scenario, overrides, why):
     zero_at = tc[tc >= t_safe][np.argmax(np.all(M == 0.0, axis=1))]
     assert np.all(M[tc[tc >= t_safe - PERIOD / 2] >= zero_at] == 0.0)
     assert zero_at <= t_safe + m0 / ramp + 2 * PERIOD, (zero_at, t_safe, m0)
+    # /diagnostics (recorded): the break is an error of the plant, the safe action one of
+    # the controller, both to the end of the run (latched)
+    plant_health, ctrl_health = _health(bag, "plant"), _health(bag, "controller")
+    assert plant_health[-1][0] == ERROR and plant_health[-1][1].startswith("web broken"), \
+        plant_health[-3:]
+    assert ctrl_health[-1][0] == ERROR and "safe action" in ctrl_health[-1][1], ctrl_health[-3:]
     print(f"web break ({scenario}): {status['events'][0]}; web_broken = 1 from t = "
           f"{first_broken:.3f} s; safe_mode = 1 from t = {t_safe:.3f} s "
           f"({1e3 * (t_safe - t_break):.0f} ms later); |M| {m0:.2f} N m -> 0 at t = "

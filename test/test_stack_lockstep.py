@@ -20,6 +20,7 @@ import pytest
 
 from helpers import stack_common as S
 
+from r2r_control.core.health import ERROR, OK, WARN
 from r2r_control.dataio import bagio, run_data, topics
 from r2r_control.core.plant import PlantConfig
 from r2r_control.core.simulation import simulate
@@ -107,6 +108,26 @@ def test_final_status_finished(run):
     # latched, depth 1: only the newest state is sure to arrive ("running" may be skipped)
     S.assert_states_in_order(states)
     assert states[-1] == "finished", states
+
+
+@_by_case
+def test_health_of_a_clean_run(run):
+    """/diagnostics, as recorded: every node of a clean lockstep run reports, none is
+    ever ERROR or STALE, and each ends OK (the torques saturate for the first samples
+    of the paper scenario: the controller may warn of that, nothing else)."""
+    health = bagio.read_health(run.bag)
+    by_node = {}
+    for h in health:
+        by_node.setdefault(h.name, []).append((h.level, h.message))
+    assert set(by_node) >= {"plant", "observer", "controller", "recorder"}, sorted(by_node)
+    for node, reports in by_node.items():
+        assert all(lvl < ERROR for lvl, _text in reports), (node, reports)
+        assert {text for lvl, text in reports if lvl == WARN} <= {
+            "torque saturated at the drive limit"}, (node, reports)
+    for node in ("plant", "observer", "controller"):
+        assert by_node[node][-1] == (OK, "OK"), (node, by_node[node][-3:])
+    print(f"[health] {run.case}: " + ", ".join(
+        f"{n} {len(r)} reports, last {r[-1]}" for n, r in sorted(by_node.items())))
 
 
 @_by_case

@@ -24,7 +24,7 @@ import threading
 import time
 from collections import defaultdict
 from pathlib import Path
-from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence
+from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence, Tuple
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent.parent
@@ -32,6 +32,7 @@ PKG = REPO / "src" / "r2r_control"
 if str(PKG) not in sys.path:
     sys.path.insert(0, str(PKG))
 
+from r2r_control.dataio import topics  # noqa: E402
 from r2r_control.launcher import node_command  # noqa: E402
 
 if str(HERE) not in sys.path:
@@ -298,11 +299,16 @@ class Watcher:
                          durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
                                      else DurabilityPolicy.VOLATILE),
                          history=HistoryPolicy.KEEP_LAST, depth=1 if latched else depth)
-        msg_type = {"joint_state": JointState, "string": String, "clock": Clock}[kind]
+        from diagnostic_msgs.msg import DiagnosticArray
+        msg_type = {"joint_state": JointState, "string": String, "clock": Clock,
+                    "health": DiagnosticArray}[kind]
 
         def on_msg(msg) -> None:
             now = time.monotonic()
-            if kind == "joint_state":
+            if kind == "health":        # data: [(status name, level, message), ...]
+                rec = Received(now, None, data=[(s.name, s.level[0], s.message)
+                                                for s in msg.status])
+            elif kind == "joint_state":
                 st = msg.header.stamp
                 rec = Received(now, st.sec * 1_000_000_000 + st.nanosec, msg.name,
                                msg.position, msg.velocity, msg.effort)
@@ -323,6 +329,12 @@ class Watcher:
     def messages(self, topic: str) -> List[Received]:
         with self.lock:
             return list(self.received[topic])
+
+    def health(self, node: str) -> List[Tuple[float, int, str]]:
+        """``(wall, level, message)`` of every ``/diagnostics`` status of ``node`` (the
+        topic subscribed with ``kind="health"``)."""
+        return [(m.wall, level, text) for m in self.messages(topics.ROS_DIAGNOSTICS)
+                for name, level, text in m.data if name == node]
 
     def latest(self, topic: str) -> Optional[Received]:
         with self.lock:

@@ -58,6 +58,11 @@ STATUS = "/r2r/status"
 CLOCK = "/clock"
 RUN_PARAMETERS = "/r2r/run_parameters"
 DIAGNOSTICS = {node: f"/r2r/{node}/diagnostics" for node in ("plant", "observer", "controller")}
+#: The ROS-wide health topic (diagnostic_msgs/DiagnosticArray, REP-107): every node's
+#: level and message at 1 Hz and on change (``core.health``); shared with other robots,
+#: so the stack's statuses carry ``hardware_id`` :data:`HEALTH_HARDWARE_ID`.
+ROS_DIAGNOSTICS = "/diagnostics"
+HEALTH_HARDWARE_ID = "r2r_control"
 PARAMETER_EVENTS = "/parameter_events"
 #: The recorder's own latched status: JSON ``{"state", "bag", "node"}``; state is
 #: ``starting``, ``ready`` (it hears /r2r/measurement: a lockstep plant may start),
@@ -84,6 +89,7 @@ JOINT_STATE = "sensor_msgs/msg/JointState"
 STRING = "std_msgs/msg/String"
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
 PARAMETER_EVENT_TYPE = "rcl_interfaces/msg/ParameterEvent"
+DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
 
 MEASUREMENT_NAMES = ("unwinder", "rewinder", "web")
 COMMAND_NAMES = ("unwinder", "rewinder")
@@ -111,7 +117,7 @@ DIAGNOSTIC_LABELS = {
     "observer": ("bad_measurements", "bad_internals") + STAMP_LABELS + ("foreign_messages",),
     "controller": ("bad_measurements", "bad_estimates", "fallback_steps", "stale_events",
                    "nonfinite_outputs", "safe_mode", "stall_events", "resume_events")
-                  + STAMP_LABELS + ("foreign_messages",),
+                  + STAMP_LABELS + ("foreign_messages", "saturated_steps"),
 }
 
 #: Every topic a run records, with its type.
@@ -121,6 +127,7 @@ RECORDED_TOPICS = {
     STATUS: STRING,
     CLOCK: CLOCK_TYPE,
     PARAMETER_EVENTS: PARAMETER_EVENT_TYPE,
+    ROS_DIAGNOSTICS: DIAGNOSTIC_ARRAY,
 }
 
 #: The stack's type of each of its topics (repair topics: see :func:`topic_type`).

@@ -219,6 +219,7 @@ class ControllerNode(StackNode):
         self._last_meas_wall = now
         if self._stale:
             self._stale = False
+            self.diag.conditions["stale_input"] = 0.0
             safety = self.controller.safety
             if safety is not None and safety.reason == "measurements stale":
                 safety.leave()
@@ -291,6 +292,10 @@ class ControllerNode(StackNode):
             self._hold(stamp)
             self._last_stamp = stamp
             return
+        p = self.params      # (saturated as core.simulation judges it for the observers)
+        if (abs(out.torque_u_unclipped) > p["unwinder.torque_limit"]
+                or abs(out.torque_r_unclipped) > p["rewinder.torque_limit"]):
+            self.diag.bump("saturated_steps")
         if out.safe_mode and not was_safe:
             self.get_logger().error(f"safe action: {self.controller.safety.reason}; torques ramped "
                                     f"to zero at {self.limits.torque_ramp:g} N m/s from the "
@@ -346,6 +351,7 @@ class ControllerNode(StackNode):
             return
         if not self._stale:
             self._stale = True
+            self.diag.conditions["stale_input"] = 1.0
             self._ramp_wall = None
             self.diag.bump("stale_events")
             after_stall = since != self._last_meas_wall

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 import struct
-from typing import Optional, Sequence, Tuple
+from typing import Dict, Optional, Sequence, Tuple
 
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
@@ -228,7 +228,8 @@ def truth_bytes(stamp_ns: int, truth: Truth) -> bytes:
 
 class Diagnostics:
     """Event counters of a node, published on ``/r2r/<node>/diagnostics`` when they change
-    (at most once per ``min_interval`` s of sample time, and always with ``force``).
+    (at most once per ``min_interval`` s of sample time, and always with ``force``), and
+    the node's health judged from them on ``/diagnostics`` (:attr:`health`).
 
     ``counters`` holds the values of ``topics.DIAGNOSTIC_LABELS[node]``; call
     :meth:`bump` / :meth:`set` and then :meth:`publish_if_changed` (cheap when nothing
@@ -247,6 +248,12 @@ class Diagnostics:
         # offers a 1 s DDS liveliness lease: the node's sign of life for its peers
         self._pub = node.create_publisher(JointState, topics.DIAGNOSTICS[name],
                                           QOS_DIAGNOSTICS)
+        from r2r_control.ros.health_reporter import HealthReporter
+
+        #: conditions the node reports besides its counters (``stale_input``): for the
+        #: health on /diagnostics only, not in the counter topic
+        self.conditions: Dict[str, float] = {}
+        self.health = HealthReporter(node, name, lambda: {**self.counters, **self.conditions})
 
     def bump(self, label: str, by: float = 1.0) -> None:
         self.counters[label] += by
@@ -255,6 +262,8 @@ class Diagnostics:
         self.counters[label] = float(value)
 
     def publish_if_changed(self, stamp_ns: Optional[int] = None, force: bool = False) -> None:
+        if force:
+            self.health.report(force=True)      # (the end of the run: the last word)
         if stamp_ns is not None:
             self.stamp_ns = max(self.stamp_ns, int(stamp_ns))
         values = tuple(self.counters[label] for label in self.labels)

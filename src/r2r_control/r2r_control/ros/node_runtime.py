@@ -347,6 +347,11 @@ QOS_DIAGNOSTICS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                              history=HistoryPolicy.KEEP_LAST, depth=10000,
                              liveliness=LivelinessPolicy.AUTOMATIC,
                              liveliness_lease_duration=Duration(seconds=1.0))
+#: ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, ``ros.health_reporter``): reliable,
+#: volatile, as diagnostic_updater's; any monitor's subscription matches it.
+QOS_ROS_DIAGNOSTICS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.VOLATILE,
+                                 history=HistoryPolicy.KEEP_LAST, depth=100)
 #: The subscription that watches a node's diagnostics liveliness (2 s >= 1 s offered).
 QOS_DIAGNOSTICS_WATCH = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                                    durability=DurabilityPolicy.VOLATILE,

@@ -73,6 +73,7 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_parameter_events)
 from rcl_interfaces.msg import ParameterEvent
+from diagnostic_msgs.msg import DiagnosticArray
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -83,6 +84,7 @@ from r2r_control.core.parameters import ParameterError, node_table
 from r2r_control.core.plant import PlantConfig
 from r2r_control.core.stamp_window import StampWindow, n_steps
 from r2r_control.ros import run_identity
+from r2r_control.ros.health_reporter import HealthReporter, of_the_stack
 from r2r_control.ros.messages import bind_run
 from r2r_control.ros.node_runtime import (QOS_LATCHED_RECORD, QOS_RECORDER_STATUS,
                                           QOS_STATUS_WATCH, StackNode, exit_deadline,
@@ -102,7 +104,8 @@ QOS_RECORD = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
 _STAMP = struct.Struct("<iI")   # header.stamp after the 4-byte CDR encapsulation header
 
 _TYPES = {topics.JOINT_STATE: JointState, topics.STRING: String,
-          topics.CLOCK_TYPE: ClockMsg, topics.PARAMETER_EVENT_TYPE: ParameterEvent}
+          topics.CLOCK_TYPE: ClockMsg, topics.PARAMETER_EVENT_TYPE: ParameterEvent,
+          topics.DIAGNOSTIC_ARRAY: DiagnosticArray}
 
 
 def default_bag_path(label: str = "run") -> str:
@@ -163,6 +166,8 @@ class RecorderNode(StackNode):
         self._plant_seen = False
         self._plant_lost = False
         self._watch_timer = self.create_timer(self._WATCH, self._watch, clock=self.steady)
+        self._closed_complete: Optional[bool] = None
+        self.health = HealthReporter(self, "recorder", self._health_values)
         exit_deadline().last_words(self._close_at_deadline)
         self.get_logger().info(f"recording {len(topics.RECORDED_TOPICS)} topics to {self.path} "
                                f"({p['recorder.storage']})")
@@ -275,6 +280,8 @@ class RecorderNode(StackNode):
         into calls it would cost a call per check per message and split that step.
         """
         joint_state = msgtype == topics.JOINT_STATE
+        headed = joint_state or msgtype == topics.DIAGNOSTIC_ARRAY   # run id in frame_id
+        health = topic == topics.ROS_DIAGNOSTICS
         signal_topic = joint_state and topic in topics.SIGNAL_TOPICS
         stamped = msgtype in (topics.JOINT_STATE, topics.CLOCK_TYPE)
         is_status = topic == topics.STATUS
@@ -289,12 +296,12 @@ class RecorderNode(StackNode):
                 writer = self.writer
                 if writer is None:
                     return
-                if joint_state and self.foreign(raw, topic):
+                if health and not of_the_stack(raw):
+                    return                      # another driver's health: not the run's
+                if (headed and self.foreign(raw, topic)) or (is_status
+                                                             and self._foreign_status(raw)):
                     self.foreign_by_topic[topic] = self.foreign_by_topic.get(topic, 0) + 1
                     return                      # another run's (loop.run_id): not ours
-                if is_status and self._foreign_status(raw):
-                    self.foreign_by_topic[topic] = self.foreign_by_topic.get(topic, 0) + 1
-                    return
                 if is_measurement or is_status:
                     self._meas_quiet = 0.0      # the plant is there (a re-send counts)
                     self._plant_heard = True
@@ -709,10 +716,21 @@ class RecorderNode(StackNode):
                 "absent": absent, "unvouched": unvouched, "samples": samples,
                 "end_status": self._end_status}
 
+    def _health_values(self) -> Dict[str, float]:
+        """The recorder's states and counters, judged by ``core.health.RULES``."""
+        return {"write_failed": float(self._write_error is not None),
+                "incomplete": float(self._closed_complete is False),
+                "missing_samples": float(any(self._asked.values())),
+                "conflicts": float(sum(self.conflicts.values())),
+                "refused_stamps": float(self.refused_stamps),
+                "foreign_messages": float(sum(self.foreign_by_topic.values()))}
+
     def _finish(self, status: int) -> None:
         info = self.close()
         if info is None:
             return
+        self._closed_complete = bool(info["complete"])
+        self.health.report(force=True)
         if not info["complete"] and status == 0 and self._interrupted_wall is None:
             status = 3
         if info["complete"]:

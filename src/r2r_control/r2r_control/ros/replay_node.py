@@ -81,8 +81,9 @@ from r2r_control.dataio import bagio, topics
 from r2r_control.cli_args import OneLineParser, integer, number, one_line
 
 DEFAULT_TOPICS = (topics.MEASUREMENT, topics.TRUTH, topics.CLOCK)
-#: Left out of ``--all`` (replaying parameter events would confuse live nodes).
-NOT_IN_ALL = (topics.PARAMETER_EVENTS,)
+#: Left out of ``--all`` (replaying parameter events would confuse live nodes, and a
+#: past run's health on /diagnostics the monitors of a live graph).
+NOT_IN_ALL = (topics.PARAMETER_EVENTS, topics.ROS_DIAGNOSTICS)
 DEFAULT_DEPTH = 10000
 
 _STAMP_LE = struct.Struct("<iI")

@@ -115,7 +115,9 @@ from r2r_control.dataio.bagio.reader import (
     first_joint_names,
     read_run_parameters,
     bag_summary,
+    read_health,
     read_strings,
+    HealthReport,
 )
 from r2r_control.dataio.bagio.recovery import (
     recover_bag,
@@ -157,6 +159,8 @@ __all__ = [
     "first_joint_names",
     "read_run_parameters",
     "bag_summary",
+    "read_health",
     "read_strings",
+    "HealthReport",
     "recover_bag",
 ]

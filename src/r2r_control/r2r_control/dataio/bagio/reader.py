@@ -6,13 +6,14 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Dict, Iterable, List, Mapping, Optional, Tuple
+from typing import Any, Dict, Iterable, List, Mapping, NamedTuple, Optional, Tuple
 
 import numpy as np
 import yaml
 from rosbags.interfaces import Qos
 from rosbags.rosbag2 import Reader
 
+from r2r_control.dataio import topics as _topics
 from r2r_control.dataio.cdr import CDR_LE as _CDR_LE
 from r2r_control.dataio.cdr import JointStateCodec as _JointStateCodec
 from r2r_control.dataio.cdr import Malformed as _Malformed
@@ -647,18 +648,48 @@ def read_strings(path: PathLike, topic: str) -> List[Tuple[int, str]]:
     BagError
         If the bag cannot be read, has no such topic, or the topic is not a String.
     """
+    return [(t, m.data) for t, m in _read_typed(path, topic, STRING)]
+
+
+class HealthReport(NamedTuple):
+    """One node's status in a recorded ``/diagnostics`` message (REP-107 level)."""
+
+    log_time_ns: int
+    name: str
+    level: int
+    message: str
+    values: Dict[str, str]
+
+
+def read_health(path: PathLike) -> List[HealthReport]:
+    """Every status of the stack's nodes recorded on ``/diagnostics``, in bag order.
+
+    Raises
+    ------
+    BagError
+        If the bag cannot be read, has no ``/diagnostics`` topic (bags recorded before
+        the nodes published their health), or the topic has another type.
+    """
+    return [HealthReport(t, s.name, int(s.level), s.message,
+                         {kv.key: kv.value for kv in s.values})
+            for t, m in _read_typed(path, _topics.ROS_DIAGNOSTICS, _topics.DIAGNOSTIC_ARRAY)
+            for s in m.status]
+
+
+def _read_typed(path: PathLike, topic: str, msgtype: str) -> List[Tuple[int, Any]]:
+    """``(log_time_ns, message)`` of every message on ``topic``, which must be ``msgtype``."""
     p, reader = _open_reader(path)
     try:
         conns = [c for c in reader.connections if c.topic == topic]
         if not conns:
             have = ", ".join(sorted({c.topic for c in reader.connections})) or "none"
             raise BagError(p, f"bag has no topic {topic}; it has: {have}")
-        if any(c.msgtype != STRING for c in conns):
-            raise BagError(p, f"topic {topic} is {conns[0].msgtype}, not {STRING}")
+        if any(c.msgtype != msgtype for c in conns):
+            raise BagError(p, f"topic {topic} is {conns[0].msgtype}, not {msgtype}")
         out = []
         for _conn, log_time, raw in reader.messages(connections=conns):
-            message, _end = _deserialize_tolerant(bytes(raw), STRING)
-            out.append((int(log_time), message.data))
+            message, _end = _deserialize_tolerant(bytes(raw), msgtype)
+            out.append((int(log_time), message))
         return out
     finally:
         reader.close()

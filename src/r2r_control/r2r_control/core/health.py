@@ -1,0 +1,149 @@
+"""A node's health for ``/diagnostics``: level and message from its counters (no ROS import).
+
+Every node of the stack keeps cumulative event counters (``topics.DIAGNOSTIC_LABELS``,
+published on ``/r2r/<node>/diagnostics`` for the bags).  What they mean *now* is its
+health, in the levels of ``diagnostic_msgs/DiagnosticStatus`` (REP-107), so that
+rqt_robot_monitor or Foxglove show the stack as they show any ROS 2 driver:
+
+* a **state** counter (``web_broken``, ``safe_mode``) or a **condition** the node reports
+  (``stale_input``) raises its level while it is non-zero;
+* an **event** counter (``late_commands``, ``fallback_steps``, ...) raises its level for
+  ``hold`` seconds after it last grew: a late command 0.3 s ago is a warning now, not
+  for the rest of the run.
+
+The level is the highest raised (numerically, as diagnostic_aggregator takes it:
+OK 0 < WARN 1 < ERROR 2 < STALE 3); the message names every raised rule, the highest
+first, or says all is well.  :class:`HealthMonitor` decides when a report is due: at once
+when level or message change, else every ``period`` seconds.  The table :data:`RULES` is
+the one home of what each counter means.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Dict, Mapping, NamedTuple, Optional, Tuple
+
+from .stamp_window import LABELS as STAMP_LABELS
+
+OK, WARN, ERROR, STALE = 0, 1, 2, 3   # diagnostic_msgs/DiagnosticStatus levels
+LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR", STALE: "STALE"}
+
+
+@dataclass(frozen=True)
+class Rule:
+    """What one counter (or condition) means for the health of a node.
+
+    ``state`` rules hold while the value is non-zero; the others hold for ``hold``
+    seconds after the counter last grew.
+    """
+
+    label: str
+    level: int
+    text: str
+    state: bool = False
+
+
+def _inputs(*extra: Rule) -> Tuple[Rule, ...]:
+    """The rules every node shares: refused stamps and other runs' messages."""
+    return extra + tuple(Rule(label, WARN, f"messages refused by stamp ({label})")
+                         for label in STAMP_LABELS) + (
+        Rule("foreign_messages", WARN, "messages of another run ignored (loop.run_id)"),)
+
+
+#: node -> its rules, in the order they are named in the message (at equal level)
+RULES: Dict[str, Tuple[Rule, ...]] = {
+    "plant": _inputs(
+        Rule("web_broken", ERROR, "web broken", state=True),
+        Rule("stale_steps", STALE, "stale commands: no command within plant.command_timeout"),
+        Rule("late_commands", WARN, "late commands (the loop does not keep its rate)"),
+        Rule("dropped_samples", WARN, "samples dropped (plant.drop_fraction)"),
+        Rule("bad_commands", WARN, "commands refused (non-finite or malformed)"),
+        Rule("conflicting_commands", WARN, "conflicting commands (a second controller?)")),
+    "observer": _inputs(
+        Rule("bad_measurements", WARN, "measurements refused"),
+        Rule("bad_internals", WARN, "controller internals refused")),
+    "controller": _inputs(
+        Rule("stale_input", STALE, "stale input: no measurement within "
+             "safety.measurement_timeout", state=True),
+        Rule("safe_mode", ERROR, "safe action: torques ramped to zero", state=True),
+        Rule("nonfinite_outputs", ERROR, "non-finite torque computed: last good torques held"),
+        Rule("fallback_steps", WARN, "observer fallback: plain SMC, no compensation"),
+        Rule("saturated_steps", WARN, "torque saturated at the drive limit"),
+        Rule("stall_events", WARN, "this node was stalled"),
+        Rule("resume_events", WARN, "resuming after a gap in the data"),
+        Rule("bad_measurements", WARN, "measurements refused"),
+        Rule("bad_estimates", WARN, "disturbance estimates refused")),
+    "recorder": (
+        Rule("write_failed", ERROR, "writing the bag failed", state=True),
+        Rule("incomplete", ERROR, "the bag was closed incomplete", state=True),
+        Rule("missing_samples", WARN, "samples missing: being fetched from their producers",
+             state=True),
+        Rule("conflicts", WARN, "samples that came twice with different contents"),
+        Rule("refused_stamps", WARN, "messages refused by stamp"),
+        Rule("foreign_messages", WARN, "messages of another run ignored (loop.run_id)")),
+}
+
+
+class Health(NamedTuple):
+    """One report: the level, its message and the values it was judged on."""
+
+    level: int
+    message: str
+    values: Tuple[Tuple[str, float], ...]
+
+
+class HealthMonitor:
+    """Judges a node's counters and says when a ``/diagnostics`` report is due.
+
+    Parameters
+    ----------
+    node : str
+        Key of :data:`RULES` (``"plant"``, ``"observer"``, ``"controller"``,
+        ``"recorder"``).
+    hold : float
+        Seconds an event counter's rule stays raised after the counter last grew.
+    period : float
+        Seconds between reports when nothing changes (1 Hz by default).
+    """
+
+    def __init__(self, node: str, hold: float = 1.0, period: float = 1.0):
+        if hold < 0 or period <= 0:
+            raise ValueError(f"hold {hold!r} must be >= 0 and period {period!r} > 0")
+        self.rules = RULES[node]
+        self.hold, self.period = float(hold), float(period)
+        self._last_value: Dict[str, float] = {}
+        self._grew_at: Dict[str, float] = {}
+        self._reported: Optional[Tuple[int, str]] = None
+        self._reported_at: Optional[float] = None
+
+    def judge(self, now: float, values: Mapping[str, float]) -> Health:
+        """The health at time ``now`` (s, any monotonic clock) for these counter values
+        (a label absent from ``values`` counts as 0)."""
+        raised = []
+        for rule in self.rules:
+            value = float(values.get(rule.label, 0.0))
+            if rule.state:
+                active = value != 0.0
+            else:
+                if value > self._last_value.get(rule.label, 0.0):
+                    self._grew_at[rule.label] = now
+                self._last_value[rule.label] = value
+                grew = self._grew_at.get(rule.label)
+                active = grew is not None and now - grew <= self.hold
+            if active:
+                raised.append(rule)
+        raised.sort(key=lambda r: -r.level)      # (stable: table order at equal level)
+        level = raised[0].level if raised else OK
+        message = "; ".join(r.text for r in raised) if raised else "OK"
+        return Health(level, message, tuple((k, float(v)) for k, v in values.items()))
+
+    def due(self, now: float, values: Mapping[str, float]) -> Optional[Health]:
+        """The health if a report is due now (level or message changed, or ``period``
+        passed since the last report), else None; a returned report counts as sent."""
+        health = self.judge(now, values)
+        key = (health.level, health.message)
+        if (key == self._reported and self._reported_at is not None
+                and now - self._reported_at < self.period):
+            return None
+        self._reported, self._reported_at = key, now
+        return health
