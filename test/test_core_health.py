@@ -48,12 +48,21 @@ def test_web_break_is_an_error_of_the_plant():
 
 def test_reports_on_change_at_once_else_once_per_period():
     m = HealthMonitor("observer", hold=1.0, period=1.0)
-    assert m.due(0.0, {}) is not None                   # the first report
-    assert m.due(0.1, {}) is None and m.due(0.9, {}) is None
-    assert m.due(1.0, {}).level == OK                   # a second later: again
-    assert m.due(1.05, {"bad_measurements": 1}).level == WARN     # a change: at once
-    assert m.due(1.1, {"bad_measurements": 1}) is None
-    assert m.due(2.2, {"bad_measurements": 1}).level == OK        # held 1 s, then OK
+    assert m.due(0.0, 0.0, {}) is not None              # the first report
+    assert m.due(0.1, 0.1, {}) is None and m.due(0.9, 0.9, {}) is None
+    assert m.due(1.0, 1.0, {}).level == OK              # a second later: again
+    assert m.due(1.05, 1.05, {"bad_measurements": 1}).level == WARN   # a change: at once
+    assert m.due(1.1, 1.1, {"bad_measurements": 1}) is None
+    assert m.due(2.2, 2.2, {"bad_measurements": 1}).level == OK       # held 1 s, then OK
+
+
+def test_the_hold_runs_on_sample_time_not_wall_time():
+    """A loaded machine takes longer for the same samples: the same health, not a
+    longer warning (and a stopped stream keeps its last events raised)."""
+    m = HealthMonitor("controller", hold=1.0, period=1.0)
+    assert m.due(0.0, 5.0, {"fallback_steps": 10}).level == WARN
+    assert m.due(30.0, 5.5, {"fallback_steps": 10}).level == WARN     # 30 s of wall later
+    assert m.due(31.0, 6.01, {"fallback_steps": 10}).level == OK      # 1.01 s of samples
 
 
 @pytest.mark.parametrize("hold, period", [(-1.0, 1.0), (1.0, 0.0)])
@@ -68,7 +77,10 @@ def test_the_readme_names_every_rule():
     import pathlib
     readme = (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text()
     section = readme.split("### Health on `/diagnostics`", 1)[1].split("\n## ", 1)[0]
+    columns = {ERROR: 2, STALE: 3, WARN: 4}      # | node | ERROR | STALE | WARN |
     for node, rules in RULES.items():
         row = next(ln for ln in section.splitlines() if ln.startswith(f"| `{node}` |"))
+        cells = row.split("|")
         for rule in rules:
-            assert rule.text.split(" (")[0].split(":")[0] in row, (node, rule.text)
+            text = rule.text.split(" (")[0].split(":")[0]
+            assert text in cells[columns[rule.level]], (node, rule.text, cells)

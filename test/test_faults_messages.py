@@ -221,7 +221,7 @@ def test_health_on_diagnostics_follows_the_faults(fed_nodes):
     before = [(lvl, text) for wall, lvl, text in ctrl if wall < phases["stop_wall"]]
     assert any(lvl == WARN and "measurements refused" in text for lvl, text in before), before
     assert any(lvl == WARN and "measurements refused" in text for _w, lvl, text in obs), obs
-    stale_from = phases["stop_wall"] + MEAS_TIMEOUT
+    stale_from = phases["stop_wall"] + MEAS_TIMEOUT + 0.2    # (+ the 0.1 s check, DDS)
     during = [(lvl, text) for wall, lvl, text in ctrl
               if stale_from < wall < phases["resume_wall"]]
     assert during and all(lvl == STALE and text.startswith("stale input")

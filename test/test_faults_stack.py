@@ -158,15 +158,18 @@ def test_observer_killed_bag_says_which_estimates_no_one_can_vouch_for(observer_
     gap = int((est[i + 1] - est[i]) // PERIOD_NS) - 1      # no estimate in the bag
     print(f"r2r.missing {missing}; r2r.unvouched {unvouched}; the bag's gap of estimates: "
           f"{gap} samples")
-    assert custom["r2r.complete"] == "false" and "restarted mid-run" in \
-        custom["r2r.incomplete_reason"], custom["r2r.incomplete_reason"]
-    assert observer_killed["codes"]["recorder"] == 3, observer_killed["stack"].logs()
-    assert unvouched[topics.ESTIMATE] == gap > 0
+    assert custom["r2r.complete"] == "false", custom
+    if not observer_killed["note"]:     # (closed by SIGINT: the reason is the interrupt)
+        assert "restarted mid-run" in custom["r2r.incomplete_reason"], custom
+        assert observer_killed["codes"]["recorder"] == 3, observer_killed["stack"].logs()
+    # every estimate of the gap is unvouched; so is one the recorder lacked before the
+    # kill and had not fetched yet (the recorder's own loss: then it is noted)
+    assert missing[topics.ESTIMATE] >= unvouched[topics.ESTIMATE] >= gap > 0
     others = {t: n for t, n in missing.items() if t != topics.ESTIMATE and n}
     lost = missing[topics.ESTIMATE] - gap
     if others or lost:          # (the recorder's own loss, not the kill's: see its logs)
         print(f"NOTE: {others} missing, {lost} estimates beyond the gap ({RECORDER_LOSS})")
-    assert lost >= 0 and all(n == 0 for t, n in unvouched.items() if t != topics.ESTIMATE)
+    assert all(n == 0 for t, n in unvouched.items() if t != topics.ESTIMATE), unvouched
 
 
 def test_observer_killed_fallback_and_bounded(observer_killed):

@@ -101,6 +101,18 @@ def test_history_publisher_of_a_restarted_node_cannot_vouch_for_its_predecessor(
     assert never == ([[7, 7], [9, 9]] if vouches_from is None else [[0, 4], [7, 7], [9, 9]])
 
 
+def test_history_publisher_vouches_from_the_first_sample_its_node_handled():
+    """An observer whose first measurement (sample 0) was refused publishes nothing for
+    it, yet it was there: sample 0 is "never published", not unknown."""
+    from r2r_control.ros.node_runtime import HistoryPublisher
+
+    pub = HistoryPublisher(_FakeNode(), None, "/r2r/disturbance_estimate", None, depth=100)
+    pub.vouch_from(0)
+    pub.publish(_raw(1))
+    pub.vouch_from(1)                                 # (only the first call counts)
+    assert pub.repair([[0, 2]], PERIOD) == (1, [[0, 0], [2, 2]], [], [])
+
+
 def test_coverage_unvouched_stays_missing_but_is_not_asked_again():
     c = Coverage(PERIOD, 100)
     meas = Coverage(PERIOD, 100)

@@ -113,17 +113,21 @@ def test_final_status_finished(run):
 @_by_case
 def test_health_of_a_clean_run(run):
     """/diagnostics, as recorded: every node of a clean lockstep run reports, none is
-    ever ERROR or STALE, and each ends OK (the torques saturate for the first samples
-    of the paper scenario: the controller may warn of that, nothing else)."""
+    ever ERROR or STALE, and the loop's nodes end OK.  Warnings allowed: the torques
+    saturate for the first two samples of the paper scenario (held for 1 s of sample
+    time, so over by the end of the 2 s run on any machine), and a recorder on a loaded
+    machine may fetch samples DDS did not deliver."""
     health = bagio.read_health(run.bag)
     by_node = {}
     for h in health:
         by_node.setdefault(h.name, []).append((h.level, h.message))
     assert set(by_node) >= {"plant", "observer", "controller", "recorder"}, sorted(by_node)
+    allowed = {"controller": {"torque saturated at the drive limit"},
+               "recorder": {"samples missing: being fetched from their producers"}}
     for node, reports in by_node.items():
         assert all(lvl < ERROR for lvl, _text in reports), (node, reports)
-        assert {text for lvl, text in reports if lvl == WARN} <= {
-            "torque saturated at the drive limit"}, (node, reports)
+        assert {text for lvl, text in reports if lvl == WARN} <= allowed.get(node, set()), \
+            (node, reports)
     for node in ("plant", "observer", "controller"):
         assert by_node[node][-1] == (OK, "OK"), (node, by_node[node][-3:])
     print(f"[health] {run.case}: " + ", ".join(

@@ -8,14 +8,17 @@ rqt_robot_monitor or Foxglove show the stack as they show any ROS 2 driver:
 * a **state** counter (``web_broken``, ``safe_mode``) or a **condition** the node reports
   (``stale_input``) raises its level while it is non-zero;
 * an **event** counter (``late_commands``, ``fallback_steps``, ...) raises its level for
-  ``hold`` seconds after it last grew: a late command 0.3 s ago is a warning now, not
-  for the rest of the run.
+  ``hold`` seconds of the node's *sample time* (the stamps it handles) after it last
+  grew: a late command 0.3 s ago is a warning now, not for the rest of the run.  Sample
+  time, not wall time, so that the same data give the same health on a fast and on a
+  loaded machine (in real time the two are the same).
 
-The level is the highest raised (numerically, as diagnostic_aggregator takes it:
-OK 0 < WARN 1 < ERROR 2 < STALE 3); the message names every raised rule, the highest
-first, or says all is well.  :class:`HealthMonitor` decides when a report is due: at once
-when level or message change, else every ``period`` seconds.  The table :data:`RULES` is
-the one home of what each counter means.
+The level is the highest raised, numerically (OK 0 < WARN 1 < ERROR 2 < STALE 3, the
+``diagnostic_msgs/DiagnosticStatus`` values; STALE is this stack's level for stale
+*input*); the message names every raised rule, the highest first, or says all is well.
+:class:`HealthMonitor` decides when a report is due: at once when level or message
+change, else every ``period`` seconds of wall time.  The table :data:`RULES` is the one
+home of what each counter means.
 """
 
 from __future__ import annotations
@@ -43,11 +46,14 @@ class Rule:
     state: bool = False
 
 
+_REFUSED_BY_STAMP = "messages refused by stamp"
+_FOREIGN = Rule("foreign_messages", WARN, "messages of another run ignored (loop.run_id)")
+
+
 def _inputs(*extra: Rule) -> Tuple[Rule, ...]:
-    """The rules every node shares: refused stamps and other runs' messages."""
-    return extra + tuple(Rule(label, WARN, f"messages refused by stamp ({label})")
-                         for label in STAMP_LABELS) + (
-        Rule("foreign_messages", WARN, "messages of another run ignored (loop.run_id)"),)
+    """The rules every loop node shares: refused stamps and other runs' messages."""
+    return extra + tuple(Rule(label, WARN, f"{_REFUSED_BY_STAMP} ({label})")
+                         for label in STAMP_LABELS) + (_FOREIGN,)
 
 
 #: node -> its rules, in the order they are named in the message (at equal level)
@@ -79,8 +85,7 @@ RULES: Dict[str, Tuple[Rule, ...]] = {
         Rule("missing_samples", WARN, "samples missing: being fetched from their producers",
              state=True),
         Rule("conflicts", WARN, "samples that came twice with different contents"),
-        Rule("refused_stamps", WARN, "messages refused by stamp"),
-        Rule("foreign_messages", WARN, "messages of another run ignored (loop.run_id)")),
+        Rule("refused_stamps", WARN, _REFUSED_BY_STAMP), _FOREIGN),
 }
 
 
@@ -101,9 +106,10 @@ class HealthMonitor:
         Key of :data:`RULES` (``"plant"``, ``"observer"``, ``"controller"``,
         ``"recorder"``).
     hold : float
-        Seconds an event counter's rule stays raised after the counter last grew.
+        Seconds of sample time an event counter's rule stays raised after the counter
+        last grew.
     period : float
-        Seconds between reports when nothing changes (1 Hz by default).
+        Seconds of wall time between reports when nothing changes (1 Hz by default).
     """
 
     def __init__(self, node: str, hold: float = 1.0, period: float = 1.0):
@@ -117,8 +123,8 @@ class HealthMonitor:
         self._reported_at: Optional[float] = None
 
     def judge(self, now: float, values: Mapping[str, float]) -> Health:
-        """The health at time ``now`` (s, any monotonic clock) for these counter values
-        (a label absent from ``values`` counts as 0)."""
+        """The health at sample time ``now`` (s) for these counter values (a label
+        absent from ``values`` counts as 0)."""
         raised = []
         for rule in self.rules:
             value = float(values.get(rule.label, 0.0))
@@ -137,13 +143,14 @@ class HealthMonitor:
         message = "; ".join(r.text for r in raised) if raised else "OK"
         return Health(level, message, tuple((k, float(v)) for k, v in values.items()))
 
-    def due(self, now: float, values: Mapping[str, float]) -> Optional[Health]:
-        """The health if a report is due now (level or message changed, or ``period``
-        passed since the last report), else None; a returned report counts as sent."""
+    def due(self, wall: float, now: float, values: Mapping[str, float]) -> Optional[Health]:
+        """The health at sample time ``now`` if a report is due at wall time ``wall``
+        (s, monotonic): level or message changed, or ``period`` passed since the last
+        report; else None.  A returned report counts as sent."""
         health = self.judge(now, values)
         key = (health.level, health.message)
         if (key == self._reported and self._reported_at is not None
-                and now - self._reported_at < self.period):
+                and wall - self._reported_at < self.period):
             return None
-        self._reported, self._reported_at = key, now
+        self._reported, self._reported_at = key, wall
         return health

@@ -74,8 +74,9 @@ RECORDER_STATUS = "/r2r/recorder/status"
 #: "period_ns"}``, inclusive ranges of sample indices k, stamped k * period_ns); the
 #: producer of ``topic`` re-publishes what its history holds on ``repair_topic(topic)``
 #: and then answers on REPAIR_DONE (JSON ``{"id", "topic", "node", "sent",
-#: "unavailable", "evicted"}``: index ranges it never published, and ranges it published
-#: but no longer holds, ``loop.history_depth``).
+#: "unavailable", "evicted", "unknown"}``: index ranges it never published, ranges it
+#: published but no longer holds, ``loop.history_depth``, and ranges from before the
+#: first sample it handled, which it cannot vouch for: a node restarted mid-run).
 REPAIR_REQUEST = "/r2r/repair/request"
 REPAIR_DONE = "/r2r/repair/done"
 

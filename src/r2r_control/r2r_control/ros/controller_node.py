@@ -206,6 +206,7 @@ class ControllerNode(StackNode):
             if refused:                      # no sample of this run: not even answered
                 self._refuse(refused[0], "measurement", refused[1])
                 return
+            self.vouch_from(stamp)
             self._refuse("bad_measurements", "measurement", exc)
             self._hold(stamp)
             self.window.accept(stamp, now)   # answered: the loop's next sample follows it
@@ -214,6 +215,7 @@ class ControllerNode(StackNode):
         if refused:
             self._refuse(refused[0], "measurement", refused[1])
             return
+        self.vouch_from(stamp)
         if self._last_stamp is not None and stamp < self._last_stamp:
             return                           # an old sample arriving late: changes nothing
         self._last_meas_wall = now
@@ -292,9 +294,8 @@ class ControllerNode(StackNode):
             self._hold(stamp)
             self._last_stamp = stamp
             return
-        p = self.params      # (saturated as core.simulation judges it for the observers)
-        if (abs(out.torque_u_unclipped) > p["unwinder.torque_limit"]
-                or abs(out.torque_r_unclipped) > p["rewinder.torque_limit"]):
+        lim_u, lim_r = self.controller.torque_limits   # (as core.simulation judges it)
+        if abs(out.torque_u_unclipped) > lim_u or abs(out.torque_r_unclipped) > lim_r:
             self.diag.bump("saturated_steps")
         if out.safe_mode and not was_safe:
             self.get_logger().error(f"safe action: {self.controller.safety.reason}; torques ramped "

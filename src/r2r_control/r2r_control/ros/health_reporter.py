@@ -1,10 +1,11 @@
 """A node's health on ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, REP-107).
 
 The judging is :class:`r2r_control.core.health.HealthMonitor`'s (its rules table says
-what each counter means); this wrapper reads the node's counters every
-``_CHECK`` s of steady time, and publishes one ``DiagnosticStatus`` when a report is
-due: at once when the level or the message change, else once a second.  The status is
-named after the node (``controller``, or ``/line/controller`` in a namespace), has
+what each counter means, and its holds run on the node's sample time); this wrapper
+reads the node's counters every ``_CHECK`` s of steady time, and publishes one
+``DiagnosticStatus`` when a report is due: at once when the level or the message change,
+else once a second.  The status is named after the node (``controller``, or
+``line/controller`` in a namespace), has
 ``hardware_id`` ``r2r_control`` and the counters as key/values; ``header.frame_id``
 carries the run id (``loop.run_id``) as every other message of a run does.
 """
@@ -35,16 +36,21 @@ class HealthReporter:
         ``recorder``.
     values : callable
         Returns the node's counters and conditions now (label -> number).
+    sample_ns : callable
+        Returns the stamp (ns) of the newest sample the node handled: the clock of the
+        monitor's holds.
     """
 
     _CHECK = 0.1   # s of steady time between checks: a change is out within this
 
-    def __init__(self, node, kind: str, values: Callable[[], Mapping[str, float]]):
+    def __init__(self, node, kind: str, values: Callable[[], Mapping[str, float]],
+                 sample_ns: Callable[[], int]):
         self.node = node
         self.monitor = HealthMonitor(kind)
         self._values = values
+        self._sample_s = lambda: sample_ns() * 1e-9
         self._name = node.get_fully_qualified_name().lstrip("/")
-        self.last: Health = self.monitor.judge(time.monotonic(), values())
+        self.last: Health = self.monitor.judge(self._sample_s(), values())
         self._pub = node.create_publisher(DiagnosticArray, topics.ROS_DIAGNOSTICS,
                                           QOS_ROS_DIAGNOSTICS)
         self._timer = node.create_timer(self._CHECK, self.report,
@@ -53,8 +59,8 @@ class HealthReporter:
     def report(self, force: bool = False) -> None:
         """Publish the health if a report is due (always with ``force``: the end of
         the run, a node's last words)."""
-        now = time.monotonic()
-        health = self.monitor.due(now, self._values())
+        now = self._sample_s()
+        health = self.monitor.due(time.monotonic(), now, self._values())
         if health is None and force:
             health = self.monitor.judge(now, self._values())
         if health is None:
@@ -76,6 +82,8 @@ def of_the_stack(raw: bytes) -> bool:
     whose health a run's bag does not hold."""
     from rclpy.serialization import deserialize_message
 
+    if topics.HEALTH_HARDWARE_ID.encode() not in raw:
+        return False                # (cheap: most of a busy graph's traffic ends here)
     try:
         msg = deserialize_message(raw, DiagnosticArray)
     except Exception:  # noqa: BLE001 - undecodable: not ours

@@ -253,7 +253,8 @@ class Diagnostics:
         #: conditions the node reports besides its counters (``stale_input``): for the
         #: health on /diagnostics only, not in the counter topic
         self.conditions: Dict[str, float] = {}
-        self.health = HealthReporter(node, name, lambda: {**self.counters, **self.conditions})
+        self.health = HealthReporter(node, name, lambda: {**self.counters, **self.conditions},
+                                     lambda: self.stamp_ns)
 
     def bump(self, label: str, by: float = 1.0) -> None:
         self.counters[label] += by

@@ -412,7 +412,8 @@ class HistoryPublisher:
     the wrapped rclpy publisher's.
 
     ``vouches_from`` is the first stamp (ns) of which this publisher can say whether it was
-    published; None (the default) means its own first sample.  A node restarted mid-run
+    published; None (the default) means the first sample its node handled
+    (:meth:`StackNode.vouch_from`), else its own first one.  A node restarted mid-run
     (an observer killed and started again) cannot speak for the samples of the process
     before it: the plant, which defines the run, passes 0.
     """
@@ -433,6 +434,12 @@ class HistoryPublisher:
     def depth(self) -> int:
         """Samples kept (``loop.history_depth``)."""
         return self._depth
+
+    def vouch_from(self, stamp_ns: int) -> None:
+        """Say of every sample from ``stamp_ns`` on whether it was published (the first
+        call counts)."""
+        if self._vouches_from is None:
+            self._vouches_from = int(stamp_ns)
 
     def publish(self, raw: bytes) -> None:
         self._publish(raw)
@@ -587,6 +594,13 @@ class StackNode(Node):
                                      QOS_RECORDER_STATUS)
         history[topic] = pub
         return pub
+
+    def vouch_from(self, stamp_ns: int) -> None:
+        """This node handles samples from ``stamp_ns`` on (its first measurement of the
+        run): its signal publishers can say of each later sample whether they sent it,
+        even if they send nothing for the first ones (a refused first measurement)."""
+        for pub in self.__dict__.get("_r2r_history", {}).values():
+            pub.vouch_from(stamp_ns)
 
     def _on_repair_request(self, msg: String) -> None:
         try:

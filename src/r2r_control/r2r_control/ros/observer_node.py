@@ -111,6 +111,7 @@ class ObserverNode(StackNode):
             if refused:                      # no sample of this run: not even answered
                 self._refuse(refused[0], "measurement", refused[1])
                 return
+            self.vouch_from(stamp)
             self._refuse("bad_measurements", "measurement", exc)
             # keep the state; answer the sample with the last good estimate (held) so a
             # lockstep loop goes on
@@ -123,6 +124,7 @@ class ObserverNode(StackNode):
         if refused:
             self._refuse(refused[0], "measurement", refused[1])
             return
+        self.vouch_from(stamp)
         if stamp == self._last_stamp and self._last_msg is not None:
             self.pub_est.publish(self._last_msg)   # re-sent sample: same answer
             return

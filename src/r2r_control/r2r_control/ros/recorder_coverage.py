@@ -56,7 +56,7 @@ class Coverage:
         self.capacity = int(capacity)
         self._state = bytearray(min(self.capacity, 4096))
         self.highest = -1          # highest recorded index
-        self._clean_below = 0      # every index below is recorded or absent
+        self._clean_below = 0      # no index below is MISSING (recorded, absent, unvouched)
 
     def index(self, stamp_ns: int) -> Optional[int]:
         """Sample index of a stamp on this run's grid, else None."""
@@ -142,14 +142,16 @@ class Coverage:
 
     def count_absent(self, upto: int) -> int:
         """Samples below ``upto`` the producer said it never published."""
+        return self._count(ABSENT, upto)
+
+    def _count(self, state: int, upto: int) -> int:
         upto = min(int(upto), len(self._state))
-        return self._state.count(ABSENT, 0, upto) if upto > 0 else 0
+        return self._state.count(state, 0, upto) if upto > 0 else 0
 
     def count_unvouched(self, upto: int) -> int:
         """Samples below ``upto`` that are missing and that their producer cannot vouch
         for (part of :meth:`count_missing`)."""
-        upto = min(int(upto), len(self._state))
-        return self._state.count(UNVOUCHED, 0, upto) if upto > 0 else 0
+        return self._count(UNVOUCHED, upto)
 
     def count_missing(self, upto: int) -> int:
         """Samples below ``upto`` neither recorded nor known absent (exact, however many;

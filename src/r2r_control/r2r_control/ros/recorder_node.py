@@ -167,7 +167,8 @@ class RecorderNode(StackNode):
         self._plant_lost = False
         self._watch_timer = self.create_timer(self._WATCH, self._watch, clock=self.steady)
         self._closed_complete: Optional[bool] = None
-        self.health = HealthReporter(self, "recorder", self._health_values)
+        self.health = HealthReporter(self, "recorder", self._health_values,
+                                     lambda: self._latest_sample_ns)
         exit_deadline().last_words(self._close_at_deadline)
         self.get_logger().info(f"recording {len(topics.RECORDED_TOPICS)} topics to {self.path} "
                                f"({p['recorder.storage']})")
@@ -290,14 +291,14 @@ class RecorderNode(StackNode):
         crcs = self._crc.get(topic)
 
         def on_message(raw: bytes) -> None:
+            if health and not of_the_stack(raw):
+                return                          # another driver's health: not the run's
             # the main executor and the repair channel's thread both come here: one lock
             # makes "not yet in the bag -> write -> mark" one step, and close() takes it too
             with self._lock:
                 writer = self.writer
                 if writer is None:
                     return
-                if health and not of_the_stack(raw):
-                    return                      # another driver's health: not the run's
                 if (headed and self.foreign(raw, topic)) or (is_status
                                                              and self._foreign_status(raw)):
                     self.foreign_by_topic[topic] = self.foreign_by_topic.get(topic, 0) + 1
@@ -434,16 +435,19 @@ class RecorderNode(StackNode):
             self._plant_lost = True
 
     def _on_repair_done(self, msg: String) -> None:
-        try:
-            done = json.loads(msg.data)
-            if done.get("id") != self.node_id or done.get("topic") not in self.coverage:
+        # (the repair channel's thread: the lock keeps a sample recorded meanwhile from
+        # being marked absent or unvouched over)
+        with self._lock:
+            try:
+                done = json.loads(msg.data)
+                if done.get("id") != self.node_id or done.get("topic") not in self.coverage:
+                    return
+                cov = self.coverage[done["topic"]]
+                cov.mark_absent(done.get("unavailable") or [])
+                cov.mark_unvouched(done.get("unknown") or [])
+            except (ValueError, TypeError, AttributeError):
                 return
-            cov = self.coverage[done["topic"]]
-            cov.mark_absent(done.get("unavailable") or [])
-            cov.mark_unvouched(done.get("unknown") or [])
-        except (ValueError, TypeError, AttributeError):
-            return
-        self._settle_unvouched()
+            self._settle_unvouched()
         self._done[done["topic"]] = done
         if done.get("evicted"):
             self.get_logger().error(
@@ -720,7 +724,9 @@ class RecorderNode(StackNode):
         """The recorder's states and counters, judged by ``core.health.RULES``."""
         return {"write_failed": float(self._write_error is not None),
                 "incomplete": float(self._closed_complete is False),
-                "missing_samples": float(any(self._asked.values())),
+                "missing_samples": float(any(  # (a chunk asked for and not all in yet)
+                    self.coverage[t].missing_in(a, b)
+                    for t, chunk in list(self._asked.items()) for a, b in chunk)),
                 "conflicts": float(sum(self.conflicts.values())),
                 "refused_stamps": float(self.refused_stamps),
                 "foreign_messages": float(sum(self.foreign_by_topic.values()))}
