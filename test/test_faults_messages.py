@@ -221,15 +221,17 @@ def test_health_on_diagnostics_follows_the_faults(fed_nodes):
     before = [(lvl, text) for wall, lvl, text in ctrl if wall < phases["stop_wall"]]
     assert any(lvl == WARN and "measurements refused" in text for lvl, text in before), before
     assert any(lvl == WARN and "measurements refused" in text for _w, lvl, text in obs), obs
-    stale_from = phases["stop_wall"] + MEAS_TIMEOUT + 0.2    # (+ the 0.1 s check, DDS)
+    # a change is reported at once (within the 0.1 s check), then once a second: from the
+    # first STALE report to the return of the measurements every report is STALE
     during = [(lvl, text) for wall, lvl, text in ctrl
-              if stale_from < wall < phases["resume_wall"]]
-    assert during and all(lvl == STALE and text.startswith("stale input")
-                          for lvl, text in during), during
+              if phases["stop_wall"] < wall < phases["resume_wall"]]
+    first = next((i for i, (lvl, _t) in enumerate(during) if lvl == STALE), None)
+    assert first is not None and all(lvl == STALE and text.startswith("stale input")
+                                     for lvl, text in during[first:]), during
     after = [(lvl, text) for wall, lvl, text in ctrl
              if phases["resume_wall"] + 0.3 < wall < phases["end_wall"]]
     assert after and all("stale input" not in text for _lvl, text in after), after
-    print(f"controller health: before the stop {sorted(set(before))}; stopped {during[0]}; "
+    print(f"controller health: before the stop {sorted(set(before))}; stopped {during[first]}; "
           f"back {after[-1]}")
 
 
