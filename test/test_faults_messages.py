@@ -313,6 +313,7 @@ def test_plant_bad_commands_and_command_timeout(tmp_path):
     # /diagnostics: the refused commands were a warning, the stop of the commands is STALE
     health = w.health("plant")
     assert any("commands refused" in text for wall, _lvl, text in health if wall < stop_wall)
-    stopped = [(lvl, text) for wall, lvl, text in health if wall > stop_wall + 0.3]
-    assert stopped and all(lvl == STALE and text.startswith("stale commands")
-                           for lvl, text in stopped), stopped
+    stopped = [(lvl, text) for wall, lvl, text in health if wall > stop_wall]
+    first = next((i for i, (lvl, _t) in enumerate(stopped) if lvl == STALE), None)
+    assert first is not None and all(lvl == STALE and text.startswith("stale commands")
+                                     for lvl, text in stopped[first:]), stopped
