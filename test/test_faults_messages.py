@@ -283,6 +283,7 @@ def test_plant_bad_commands_and_command_timeout(tmp_path):
         stop_wall = time.monotonic()
         time.sleep(1.0)
         diag_at_stop = [m for m in w.messages(topics.DIAGNOSTICS["plant"]) if m.wall <= stop_wall]
+        health = w.health("plant")      # (before the plant is interrupted: then it stops)
         assert plant.poll() is None, plant.log()[-2000:]
     finally:
         status = plant.stop()
@@ -311,7 +312,6 @@ def test_plant_bad_commands_and_command_timeout(tmp_path):
     assert delay <= timeout + 0.5, delay    # (sample time; generous for a loaded machine)
     assert stale_after - stale_before > 100
     # /diagnostics: the refused commands were a warning, the stop of the commands is STALE
-    health = w.health("plant")
     assert any("commands refused" in text for wall, _lvl, text in health if wall < stop_wall)
     stopped = [(lvl, text) for wall, lvl, text in health if wall > stop_wall]
     first = next((i for i, (lvl, _t) in enumerate(stopped) if lvl == STALE), None)
