@@ -3,7 +3,8 @@ is due (no ROS)."""
 
 import pytest
 
-from r2r_control.core.health import ERROR, OK, RULES, STALE, WARN, HealthMonitor
+from r2r_control.core.health import (ERROR, OK, RULES, STALE, WARN, HealthMonitor,
+                                      summarize)
 from r2r_control.dataio import topics
 
 
@@ -84,3 +85,15 @@ def test_the_readme_names_every_rule():
         for rule in rules:
             text = rule.text.split(" (")[0].split(":")[0]
             assert text in cells[columns[rule.level]], (node, rule.text, cells)
+
+
+def test_summary_of_a_run():
+    reports = [("plant", OK, "OK"), ("controller", WARN, "torque saturated at the drive limit"),
+               ("controller", OK, "OK"), ("controller", STALE, "stale input: ..."),
+               ("controller", WARN, "torque saturated at the drive limit"),
+               ("controller", OK, "OK"), ("observer", 7, "a level of no meaning")]
+    s = summarize(reports)
+    assert s["plant"] == {"worst": "OK", "last": "OK", "reports": 1, "raised": []}
+    assert s["controller"] == {"worst": "STALE", "last": "OK", "reports": 5, "raised": [
+        "torque saturated at the drive limit", "stale input: ..."]}
+    assert s["observer"]["worst"] == "7"        # (named by its number, not refused)

@@ -99,6 +99,9 @@ def test_every_figure_and_metrics_written(tmp_path):
     # the observer is what cuts the tension error
     assert data["runs"]["hgdob"]["tension_rms"] < 0.2 * data["runs"]["smc_sat"]["tension_rms"]
     assert data["same_across_runs"]["d_T"] is True
+    # an in-process run has no /diagnostics: its health is unknown, not "OK"
+    assert data["runs"]["hgdob"]["health"] is None
+    assert any("health: not recorded" in ln for ln in lines), lines
 
 
 # ------------------------------------------------------------------------------------

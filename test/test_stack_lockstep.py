@@ -130,6 +130,13 @@ def test_health_of_a_clean_run(run):
             (node, reports)
     for node in ("plant", "observer", "controller"):
         assert by_node[node][-1] == (OK, "OK"), (node, by_node[node][-3:])
+    # what report writes into metrics.json for the run
+    from r2r_control import report
+    summary = report._health(str(run.bag))
+    warned = any(lvl == WARN for lvl, _text in by_node["controller"])
+    assert {n: (h["worst"], h["last"]) for n, h in summary.items() if n != "recorder"} == {
+        "plant": ("OK", "OK"), "observer": ("OK", "OK"),
+        "controller": ("WARN" if warned else "OK", "OK")}, summary
     print(f"[health] {run.case}: " + ", ".join(
         f"{n} {len(r)} reports, last {r[-1]}" for n, r in sorted(by_node.items())))
 

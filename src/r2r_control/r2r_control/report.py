@@ -24,7 +24,9 @@ Every bag (node stack or in-process, see :mod:`r2r_control.dataio.run_data`) is 
 * ``comparison.png``: 3x2 grid (tension, tension error after the transient, d_T,
   line-speed error after the transient, M_u, M_r) for the README;
 * ``metrics.md`` and ``metrics.json``: one row per run (see
-  :func:`~r2r_control.core.metrics.run_metrics`).
+  :func:`~r2r_control.core.metrics.run_metrics`); ``metrics.json`` adds ``health``, the
+  nodes' ``/diagnostics`` reports of the run (:func:`r2r_control.core.health.summarize`;
+  null for a bag without them).
 
 Signals are the true plant state (as in :func:`r2r_control.core.metrics.summarize`),
 not the (possibly noisy) measurement.  Lines with more than :data:`MAX_POINTS` samples
@@ -578,6 +580,7 @@ def _read_runs(bags: List[str], labels: List[str], transient: float, max_points:
         t_load = time.perf_counter() - t0
         row = run_metrics(result, transient)
         row["bag"] = bag
+        row["health"] = _health(bag)
         rows[label] = row
         full = {"d_T": result.truth["d_T"], "d_u": result.truth["d_u"],
                 "d_r": result.truth["d_r"], "tension_ref": result.control["tension_ref"],
@@ -596,8 +599,31 @@ def _read_runs(bags: List[str], labels: List[str], transient: float, max_points:
             state += f", ended early: {row['end_reason']}"
         say(f"report: [{i + 1}/{len(bags)}] {label}: {bag}: {n} samples "
             f"({row['duration']:.3g} s of run{state}), read in {t_load:.2f} s, "
-            f"{time.perf_counter() - t0:.2f} s with the metrics")
+            f"{time.perf_counter() - t0:.2f} s with the metrics; health: "
+            + _health_text(row["health"]))
     return runs, rows, same
+
+
+def _health(bag: str) -> Optional[Dict[str, Dict[str, Any]]]:
+    """The nodes' /diagnostics reports of the run, summarized (``core.health.summarize``);
+    None for a bag without them (recorded before the nodes published their health, or
+    an in-process run)."""
+    from .core import health
+
+    try:
+        reports = [(h.name, h.level, h.message) for h in bagio.read_health(bag)]
+    except bagio.BagError:
+        return None
+    return health.summarize(reports) or None     # (a topic without messages: the same)
+
+
+def _health_text(health: Optional[Dict[str, Dict[str, Any]]]) -> str:
+    """``"all OK"``, ``"controller WARN (torque saturated ...)"``, or ``"not recorded"``."""
+    if health is None:
+        return "not recorded"
+    raised = [f"{node} {h['worst']} ({'; '.join(h['raised'])})"
+              for node, h in sorted(health.items()) if h["raised"]]
+    return ", ".join(raised) or "all OK"
 
 
 def _write_report(output: str, runs: List[_Run], rows: Dict[str, Dict[str, Any]],

@@ -24,7 +24,7 @@ home of what each counter means.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Dict, Mapping, NamedTuple, Optional, Tuple
+from typing import Any, Dict, Iterable, Mapping, NamedTuple, Optional, Tuple
 
 from .stamp_window import LABELS as STAMP_LABELS
 
@@ -154,3 +154,31 @@ class HealthMonitor:
             return None
         self._reported, self._reported_at = key, wall
         return health
+
+
+def summarize(reports: Iterable[Tuple[str, int, str]]) -> Dict[str, Dict[str, Any]]:
+    """Per node, what its ``/diagnostics`` reports of a run said (for ``metrics.json``).
+
+    Parameters
+    ----------
+    reports : iterable of (str, int, str)
+        ``(node name, level, message)`` of every report, in time order.
+
+    Returns
+    -------
+    dict
+        node -> ``{"worst": level name, "last": level name, "reports": count,
+        "raised": [the messages other than OK, each once, first seen first]}``.
+    """
+    out: Dict[str, Dict[str, Any]] = {}
+    for name, level, message in reports:
+        node = out.setdefault(name, {"worst": OK, "last": OK, "reports": 0, "raised": []})
+        node["worst"] = max(node["worst"], int(level))
+        node["last"] = int(level)
+        node["reports"] += 1
+        if level != OK and message not in node["raised"]:
+            node["raised"].append(message)
+    for node in out.values():
+        node["worst"], node["last"] = (LEVEL_NAMES.get(node[k], str(node[k]))
+                                       for k in ("worst", "last"))
+    return out
