@@ -156,6 +156,33 @@ def test_nan_values_refused_naming_topic_and_message(tmp_path, ros_env):
     _refused(proc.returncode, proc.stderr, topics.ESTIMATE, "message 7", "nan")
 
 
+@pytest.mark.parametrize("damage", [b"\x00\x01\x00\x00abc", "garbage"],
+                         ids=["short_cdr", "text_row"])
+def test_damaged_health_report_refused_naming_the_topic(tmp_path, damage):
+    """A /diagnostics message that does not decode (damaged on disk: the writer refuses
+    to write one) is a damaged topic like any other: BagError naming it (report: one
+    line, exit 2), never a traceback, never a run's health dropped as "not recorded"."""
+    import sqlite3
+
+    from r2r_control import report as R
+
+    good = _stack_bag(tmp_path / "good")
+    assert R._health(good) is None                   # no /diagnostics: not recorded
+    bag = str(tmp_path / "bad")
+    arr = _TS.types["diagnostic_msgs/msg/DiagnosticArray"]
+    hdr, tim = _TS.types["std_msgs/msg/Header"], _TS.types["builtin_interfaces/msg/Time"]
+    msg = arr(header=hdr(stamp=tim(sec=0, nanosec=0), frame_id=""), status=[])
+    with bagio.BagWriter(bag, storage="sqlite3") as out:
+        out.add_topic(topics.ROS_DIAGNOSTICS, topics.DIAGNOSTIC_ARRAY)
+        out.write_raw(topics.ROS_DIAGNOSTICS, 0,
+                      bytes(_TS.serialize_cdr(msg, topics.DIAGNOSTIC_ARRAY)))
+    db = next(Path(bag).glob("*.db3"))
+    with sqlite3.connect(db) as con:     # 7 bytes of garbage, or a text row (TypeError)
+        con.execute("UPDATE messages SET data = ?", (damage,))
+    with pytest.raises(bagio.BagError, match=f"{topics.ROS_DIAGNOSTICS}"):
+        R._health(bag)
+
+
 def test_inf_in_a_measurement_refused(tmp_path):
     bag = _stack_bag(tmp_path / "inf", value=lambda topic, k: float("inf")
                      if topic == topics.MEASUREMENT and k == 3 else 1.0)

@@ -101,7 +101,7 @@ def test_every_figure_and_metrics_written(tmp_path):
     assert data["same_across_runs"]["d_T"] is True
     # an in-process run has no /diagnostics: its health is unknown, not "OK"
     assert data["runs"]["hgdob"]["health"] is None
-    assert any("health: not recorded" in ln for ln in lines), lines
+    assert any("the health" in ln and ln.endswith(": not recorded") for ln in lines), lines
 
 
 # ------------------------------------------------------------------------------------

@@ -133,10 +133,12 @@ def test_health_of_a_clean_run(run):
     # what report writes into metrics.json for the run
     from r2r_control import report
     summary = report._health(str(run.bag))
-    warned = any(lvl == WARN for lvl, _text in by_node["controller"])
-    assert {n: (h["worst"], h["last"]) for n, h in summary.items() if n != "recorder"} == {
-        "plant": ("OK", "OK"), "observer": ("OK", "OK"),
-        "controller": ("WARN" if warned else "OK", "OK")}, summary
+    assert set(summary) == set(by_node), summary
+    for node, h in summary.items():
+        assert h["reports"] == len(by_node[node]) and set(h["raised"]) <= allowed.get(
+            node, set()), (node, h)
+        assert h["worst"] == ("WARN" if h["raised"] else "OK"), (node, h)
+    assert all(summary[n]["last"] == "OK" for n in ("plant", "observer", "controller"))
     print(f"[health] {run.case}: " + ", ".join(
         f"{n} {len(r)} reports, last {r[-1]}" for n, r in sorted(by_node.items())))
 

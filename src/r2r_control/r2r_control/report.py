@@ -67,7 +67,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .dataio import bagio
+from .dataio import bagio, topics
 from .cli_args import (OneLineParser, check_writable_output, integer, number,
                        one_line)
 from .core.metrics import (  # noqa: F401 - the run metrics, also importable from here
@@ -580,7 +580,9 @@ def _read_runs(bags: List[str], labels: List[str], transient: float, max_points:
         t_load = time.perf_counter() - t0
         row = run_metrics(result, transient)
         row["bag"] = bag
+        t1 = time.perf_counter()
         row["health"] = _health(bag)
+        t_health = time.perf_counter() - t1
         rows[label] = row
         full = {"d_T": result.truth["d_T"], "d_u": result.truth["d_u"],
                 "d_r": result.truth["d_r"], "tension_ref": result.control["tension_ref"],
@@ -599,29 +601,30 @@ def _read_runs(bags: List[str], labels: List[str], transient: float, max_points:
             state += f", ended early: {row['end_reason']}"
         say(f"report: [{i + 1}/{len(bags)}] {label}: {bag}: {n} samples "
             f"({row['duration']:.3g} s of run{state}), read in {t_load:.2f} s, "
-            f"{time.perf_counter() - t0:.2f} s with the metrics; health: "
-            + _health_text(row["health"]))
+            f"{time.perf_counter() - t0:.2f} s with the metrics and the health "
+            f"({t_health:.2f} s): " + _health_text(row["health"]))
     return runs, rows, same
 
 
 def _health(bag: str) -> Optional[Dict[str, Dict[str, Any]]]:
     """The nodes' /diagnostics reports of the run, summarized (``core.health.summarize``);
-    None for a bag without them (recorded before the nodes published their health, or
-    an in-process run)."""
+    None for a bag without them (no ``/diagnostics`` topic, or one without messages: a
+    bag recorded before the nodes published their health, an in-process run).  A
+    damaged one raises ``BagError``, as any other damaged topic does."""
     from .core import health
 
-    try:
-        reports = [(h.name, h.level, h.message) for h in bagio.read_health(bag)]
-    except bagio.BagError:
+    if topics.ROS_DIAGNOSTICS not in bagio.bag_summary(bag)["topics"]:
         return None
-    return health.summarize(reports) or None     # (a topic without messages: the same)
+    reports = [(h.name, h.level, h.message) for h in bagio.read_health(bag)]
+    return health.summarize(reports) or None
 
 
 def _health_text(health: Optional[Dict[str, Dict[str, Any]]]) -> str:
-    """``"all OK"``, ``"controller WARN (torque saturated ...)"``, or ``"not recorded"``."""
+    """``"all OK"``, ``"controller WARN: torque saturated ... | ..."``, or ``"not
+    recorded"`` (each message once, ``|`` between two)."""
     if health is None:
         return "not recorded"
-    raised = [f"{node} {h['worst']} ({'; '.join(h['raised'])})"
+    raised = [f"{node} {h['worst']}: {' | '.join(h['raised'])}"
               for node, h in sorted(health.items()) if h["raised"]]
     return ", ".join(raised) or "all OK"
 

@@ -687,13 +687,18 @@ def _read_typed(path: PathLike, topic: str, msgtype: str) -> List[Tuple[int, Any
         if any(c.msgtype != msgtype for c in conns):
             raise BagError(p, f"topic {topic} is {conns[0].msgtype}, not {msgtype}")
         out = []
-        for i, (_conn, log_time, raw) in enumerate(reader.messages(connections=conns)):
-            try:
-                message, _end = _deserialize_tolerant(bytes(raw), msgtype)
-            except ValueError as exc:
-                raise BagError(p, f"{topic} message {i} (log time {log_time} ns): "
-                                  f"{exc}") from None
-            out.append((int(log_time), message))
+        try:
+            for i, (_conn, log_time, raw) in enumerate(reader.messages(connections=conns)):
+                try:
+                    message, _end = _deserialize_tolerant(bytes(raw), msgtype)
+                except (ValueError, TypeError) as exc:
+                    raise BagError(p, f"{topic} message {i} (log time {log_time} ns): "
+                                      f"{exc}") from None
+                out.append((int(log_time), message))
+        except BagError:
+            raise
+        except Exception as exc:  # ReaderError, sqlite errors, ... (as read_bag)
+            raise BagError(p, f"reading {topic} failed: {exc}") from None
         return out
     finally:
         reader.close()
