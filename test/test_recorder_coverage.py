@@ -232,3 +232,29 @@ def test_exit_deadline_backstop_when_the_native_exit_cannot_run():
     took = time.monotonic() - _armed_at(proc.stdout)
     assert proc.returncode == -signal.SIGALRM, (proc.returncode, proc.stderr)
     assert took < 0.3 + 3.0 + 2.0, took
+
+
+def test_repair_channel_asks_again_when_a_producer_matches_later():
+    """A producer that discovers the recorder's fresh repair participant late (seconds,
+    on a loaded machine) missed the requests sent before: they go out again for it."""
+    import threading
+    from types import SimpleNamespace
+
+    from r2r_control.ros.repair_channel import RepairChannel
+
+    sent = []
+    pub = SimpleNamespace(n=1, publish=lambda msg: sent.append(msg.data))
+    pub.get_subscription_count = lambda: pub.n
+    ch = RepairChannel.__new__(RepairChannel)          # (no DDS: the sending rule alone)
+    ch._pub, ch._lock, ch._sent, ch._matched = pub, threading.Lock(), {}, 0
+    ch._queue = {"/r2r/measurement": "ask-m", "/r2r/command": "ask-c"}
+    ch._send()
+    assert sorted(sent) == ["ask-c", "ask-m"]
+    ch._send()
+    assert len(sent) == 2                               # nothing new, no one new
+    ch.request("/r2r/command", "ask-c2")
+    ch._send()
+    assert sent[2:] == ["ask-c2"]                       # the new one only
+    pub.n = 2                                           # the plant matched at last
+    ch._send()
+    assert sorted(sent[3:]) == ["ask-c2", "ask-m"]      # every last request again

@@ -57,9 +57,21 @@ def ros():
 
 
 def _client(ros, name):
+    """A parameter client of node ``name`` whose answers are known to come back.
+
+    ``wait_for_services`` sees only the request side.  Under load the node's response
+    writer can match the client's reader later: Fast DDS then drops the response
+    ("failed to send response (timeout)", seen in a fresh-clone CI run) and the call
+    never completes.  So a harmless get is repeated until one is answered."""
     client = AsyncParameterClient(ros.node, name)
     assert client.wait_for_services(timeout_sec=SERVICE_TIMEOUT), f"/{name} parameter services"
-    return client
+    deadline = time.monotonic() + SERVICE_TIMEOUT
+    while time.monotonic() < deadline:
+        probe = client.get_parameters(["use_sim_time"])
+        ros.ex.spin_until_future_complete(probe, timeout_sec=3.0)
+        if probe.done():
+            return client
+    pytest.fail(f"/{name} never answered a parameter request in {SERVICE_TIMEOUT:g} s")
 
 
 def _get(ros, client, names):

@@ -129,6 +129,7 @@ class RecorderNode(StackNode):
     _REPAIR_CHUNK = 250     # samples per repair request
     _STALL = 1.0            # s: a watch tick this late means the recorder was stopped
     _FRESH_LOOK = 3.0       # s a fresh participant gets to discover a live plant
+    _DISCOVERY_MAX = 10.0   # s a fresh repair channel may take to hear every producer
 
     def __init__(self, node_name: str = "recorder"):
         super().__init__(node_name)
@@ -454,6 +455,16 @@ class RecorderNode(StackNode):
                 f"{done['topic']}: {count(done['evicted'])} sample(s) are no longer in "
                 f"{done.get('node')}'s history (loop.history_depth)")
 
+    def _repair_discovering(self) -> bool:
+        """The repair channel does not yet reach every producer this recorder knows of
+        (a fresh participant on a loaded machine: seconds), for at most
+        ``_DISCOVERY_MAX`` s of its life: no repair is given up meanwhile, as the
+        unheard producers have not been asked yet (a dead one still in the graph costs
+        that bound once)."""
+        channel = self._repair
+        return (channel is not None and channel.age() < self._DISCOVERY_MAX
+                and channel.matched() < self.count_subscribers(topics.REPAIR_REQUEST))
+
     def _settle_unvouched(self) -> None:
         """A downstream sample no producer can vouch for is absent when the plant never
         published its measurement: no node computes sample k without measurement k."""
@@ -584,7 +595,8 @@ class RecorderNode(StackNode):
             return
         if self._plant_heard:
             self._meas_quiet += dt
-        self._repair_idle = 0.0 if self._progress else self._repair_idle + dt
+        self._repair_idle = (0.0 if self._progress or self._repair_discovering()
+                             else self._repair_idle + dt)
         self._progress = False
         if (self._interrupted_wall is not None
                 and now - self._interrupted_wall >= self._INTERRUPTED_MAX):

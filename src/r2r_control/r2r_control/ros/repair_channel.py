@@ -74,6 +74,8 @@ class RepairChannel:
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._queue: Dict[str, str] = {}      # topic -> request text, sent once matched
+        self._sent: Dict[str, str] = {}       # topic -> the last request sent
+        self._matched = 0                     # producers heard at the last send
         self._thread = threading.Thread(target=self._spin, name="r2r-repair", daemon=True)
         self._thread.start()
 
@@ -97,6 +99,11 @@ class RepairChannel:
     def age(self) -> float:
         """Seconds since the channel was created."""
         return time.monotonic() - self._created
+
+    def matched(self) -> int:
+        """Subscriptions of ``/r2r/repair/request`` (the producers) that hear this
+        channel's requests now."""
+        return self._pub.get_subscription_count()
 
     def sees_publisher(self, topic: str) -> bool:
         """This fresh participant has discovered a publisher of ``topic`` (a process that
@@ -134,10 +141,23 @@ class RepairChannel:
                 continue
             if time.monotonic() - settled_at < 0.25:   # let every producer match too
                 continue
-            with self._lock:
-                queued, self._queue = self._queue, {}
-            for text in queued.values():
-                self._pub.publish(String(data=text))
+            self._send()
+
+    def _send(self) -> None:
+        """The queued requests; and every last request again when a producer matched
+        since (a fresh participant on a loaded machine can take seconds to be
+        discovered by some producer, and a request sent before is lost to it: seen in a
+        CI run, the plant and the observer never heard one).  A request is idempotent:
+        the recorder keeps a repaired sample once."""
+        matched = self._pub.get_subscription_count()
+        with self._lock:
+            queued, self._queue = self._queue, {}
+            if matched > self._matched:
+                queued = {**self._sent, **queued}
+            self._matched = max(self._matched, matched)
+            self._sent.update(queued)
+        for text in queued.values():
+            self._pub.publish(String(data=text))
 
     def close(self) -> None:
         """Stop the thread and leave the graph (idempotent)."""
