@@ -54,6 +54,7 @@ def test_reports_on_change_at_once_else_once_per_period():
     assert m.due(1.0, 1.0, {}).level == OK              # a second later: again
     assert m.due(1.05, 1.05, {"bad_measurements": 1}).level == WARN   # a change: at once
     assert m.due(1.1, 1.1, {"bad_measurements": 1}) is None
+    assert m.due(1.15, 1.15, {"bad_measurements": 1}, force=True).level == WARN   # last word
     assert m.due(2.2, 2.2, {"bad_measurements": 1}).level == OK       # held 1 s, then OK
 
 

@@ -143,13 +143,14 @@ class HealthMonitor:
         message = "; ".join(r.text for r in raised) if raised else "OK"
         return Health(level, message, tuple((k, float(v)) for k, v in values.items()))
 
-    def due(self, wall: float, now: float, values: Mapping[str, float]) -> Optional[Health]:
+    def due(self, wall: float, now: float, values: Mapping[str, float],
+            force: bool = False) -> Optional[Health]:
         """The health at sample time ``now`` if a report is due at wall time ``wall``
         (s, monotonic): level or message changed, or ``period`` passed since the last
-        report; else None.  A returned report counts as sent."""
+        report, or ``force``; else None.  A returned report counts as sent."""
         health = self.judge(now, values)
         key = (health.level, health.message)
-        if (key == self._reported and self._reported_at is not None
+        if (not force and key == self._reported and self._reported_at is not None
                 and wall - self._reported_at < self.period):
             return None
         self._reported, self._reported_at = key, wall

@@ -18,7 +18,7 @@ from typing import Callable, Mapping
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 
-from r2r_control.core.health import Health, HealthMonitor
+from r2r_control.core.health import HealthMonitor
 from r2r_control.dataio import topics
 from r2r_control.ros import run_identity
 from r2r_control.ros.node_runtime import QOS_ROS_DIAGNOSTICS
@@ -50,7 +50,6 @@ class HealthReporter:
         self._values = values
         self._sample_s = lambda: sample_ns() * 1e-9
         self._name = node.get_fully_qualified_name().lstrip("/")
-        self.last: Health = self.monitor.judge(self._sample_s(), values())
         self._pub = node.create_publisher(DiagnosticArray, topics.ROS_DIAGNOSTICS,
                                           QOS_ROS_DIAGNOSTICS)
         self._timer = node.create_timer(self._CHECK, self.report,
@@ -59,13 +58,9 @@ class HealthReporter:
     def report(self, force: bool = False) -> None:
         """Publish the health if a report is due (always with ``force``: the end of
         the run, a node's last words)."""
-        now = self._sample_s()
-        health = self.monitor.due(time.monotonic(), now, self._values())
-        if health is None and force:
-            health = self.monitor.judge(now, self._values())
+        health = self.monitor.due(time.monotonic(), self._sample_s(), self._values(), force)
         if health is None:
             return
-        self.last = health
         msg = DiagnosticArray()
         msg.header.stamp = self.node.get_clock().now().to_msg()
         msg.header.frame_id = run_identity.RUN_ID

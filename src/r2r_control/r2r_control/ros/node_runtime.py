@@ -57,6 +57,7 @@ from r2r_control.core.parameters import ParameterError
 from r2r_control.ros import early_signals as _early_signals
 from r2r_control.ros import run_identity
 from r2r_control.ros.native_exit import NativeExitTimer
+from r2r_control.ros.recorder_coverage import count as count_indices
 from r2r_control.ros.recorder_coverage import ranges as index_ranges
 from r2r_control.ros.param_table import report_parameter_error
 
@@ -617,7 +618,7 @@ class StackNode(Node):
                 # producer would have looked at 1e12 of them)
                 raise ValueError(f"ranges {ranges[:4]}: each must be [first, last] with "
                                  "0 <= first <= last")
-            if period_ns <= 0 or sum(b - a + 1 for a, b in ranges) > pub.depth:
+            if period_ns <= 0 or count_indices(ranges) > pub.depth:
                 raise ValueError(f"{len(ranges)} range(s) beyond the history of "
                                  f"{pub.depth} samples, or period {period_ns} ns")
         except (ValueError, KeyError, TypeError, ArithmeticError) as exc:
@@ -628,9 +629,9 @@ class StackNode(Node):
         sent, never, evicted, unknown = pub.repair(ranges, period_ns)
         self.get_logger().info(
             f"repair of {pub.topic} for {req.get('id', '?')}: re-sent {sent} sample(s); "
-            f"{sum(b - a + 1 for a, b in never)} never published, "
-            f"{sum(b - a + 1 for a, b in evicted)} older than loop.history_depth, "
-            f"{sum(b - a + 1 for a, b in unknown)} from before this process's first sample")
+            f"{count_indices(never)} never published, "
+            f"{count_indices(evicted)} older than loop.history_depth, "
+            f"{count_indices(unknown)} from before this process's first sample")
         self._r2r_repair_done.publish(String(data=json.dumps(
             {"id": req.get("id"), "topic": pub.topic, "node": self.get_fully_qualified_name(),
              "sent": sent, "unavailable": never, "evicted": evicted, "unknown": unknown})))

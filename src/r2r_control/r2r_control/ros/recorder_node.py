@@ -448,7 +448,6 @@ class RecorderNode(StackNode):
                 cov.mark_unvouched(done.get("unknown") or [])
             except (ValueError, TypeError, AttributeError):
                 return
-            self._settle_unvouched()
         self._done[done["topic"]] = done
         if done.get("evicted"):
             self.get_logger().error(

@@ -149,7 +149,7 @@ class RepairChannel:
         discovered by some producer, and a request sent before is lost to it: seen in a
         CI run, the plant and the observer never heard one).  A request is idempotent:
         the recorder keeps a repaired sample once."""
-        matched = self._pub.get_subscription_count()
+        matched = self.matched()
         with self._lock:
             queued, self._queue = self._queue, {}
             if matched > self._matched:
